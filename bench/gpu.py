@@ -1,26 +1,32 @@
-"""GPU benchmark: the spatial kernels on a GPU against cuFFT on the same GPU.
+"""GPU benchmark: one view and the whole light field by the spatial kernels and by the exact
+slice FFT, against cuFFT filtering the whole light field on the same GPU.
 
-For one simulated light field (default 17x17x256x256x3) and a hyperfan, on each kernel
-backend given (OpenCL on the first OpenCL GPU, Warp on cuda:0; on a machine without a GPU
-the same code runs on the CPU devices, for checking):
+For one light field (default 17x17x1024x1024x3: the demo scene rendered at 128x128 per view
+and tiled 8x8 in (v, u), noisy input) and two hyperfans, a narrow one (slopes 0.6..0.8,
+bandwidth 0.03) and a wide one (slopes 0..1.4, bandwidth 0.05, hypercone 0.03), with the
+light field resident on the device, on each kernel backend given (OpenCL on the first OpenCL
+GPU, Warp on cuda:0; without a GPU the same code runs on the CPU devices, for checking):
 
-1. kernel variants (output rows per work-item x taps per accumulation block, and for OpenCL
-   columns per work-item, 1 or 8) at one kept fraction: the shipped defaults and the best;
-2. the 2D slice (``Renderer.render_slice``, light field resident on the device) over kept
-   fractions 100 % to 0.5 %: time, PSNR and max error against the exact float64 result;
-   achieved multiply-adds per second as a fraction of the GPU's FP32 peak;
-3. the full 4D convolution at a few fractions;
+1. the 2D slice kernels at each passband's tap count (``--narrow-taps``, ``--wide-taps``):
+   the gather kernel (rows swept) and the tiled kernel over a sweep of layouts
+   (:class:`gpulf.backends.tiles.TileConfig`), each with its tap multiply-adds per second
+   and its fraction of the card's FP32 FMA peak; the best layout becomes the one used below;
+2. the slice over kept tap counts: time, PSNR and max error against the exact view
+   (float64 slice FFT), and the smallest count from which every larger one reaches 40 dB;
+3. half-precision storage of the light field and half-precision taps at that count;
+4. the full 4D spatial convolution by the tiled kernel at that count (PSNR on three views);
 
-and, as the baseline of every speed ratio, the full 4D linear filter by cuFFT (cupy,
-float32, light field resident on the device: 3 colour channels and the weight, each an
-rfftn / multiply / irfftn of the zero-padded light field). The exact reference is the same
-filter in float64 (cupy, or SciPy without a GPU).
+and on the GPU the exact slice by 2D FFTs on cupy (:mod:`gpulf.slice_fft`): the first view
+(every view's spectra) and each further view. Baseline of every speed ratio: the full 4D
+linear normalised filter by cuFFT (cupy, float32, light field resident: the three channels
+and the weight, each an rfftn / multiply / irfftn of the zero-padded light field); for
+context also one channel's bare circular rfftn * H * irfftn.
 
-Prints markdown tables and writes ``bench/results/gpu-<machine>.{csv,json,md}``;
+Prints markdown tables and writes ``bench/results/NAME-<machine>.{csv,json,md}``;
 ``--plot FILE.json`` draws the PNG (run where matplotlib is installed).
 
-    python bench/gpu.py                       # on the GPU machine
-    python bench/gpu.py --quick --backends opencl,warp   # a small check on any machine
+    python bench/gpu.py                                   # on the GPU machine
+    python bench/gpu.py --quick --backends opencl,warp    # a small check on any machine
     python bench/gpu.py --plot bench/results/gpu-<machine>.json
 """
 
@@ -38,293 +44,338 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from _common import machine, markdown, parser, save_png, timeit, write_results  # noqa: E402
+from _common import RunClock, machine, markdown, parser, save_png, timeit, write_results  # noqa: E402
 
-from gpulf import backends, design, fir, metrics, progress, reference, simulate  # noqa: E402
+from gpulf import backends, design, fir, metrics, progress, reference, simulate, slice_fft  # noqa: E402
+from gpulf.backends import tiles  # noqa: E402
 from gpulf.ops import Renderer  # noqa: E402
 
-FRACTIONS = (1.0, 0.5, 0.2, 0.1, 0.05, 0.02, 0.01, 0.005)
-FULL_FRACTIONS = (0.01, 0.005)
-#: Kernel tuning knobs swept per backend (attributes of the backend object): output rows
-#: per work-item, taps per accumulation block, and for OpenCL the columns per work-item.
-VARIANTS = {"opencl": [{"rows": r, "block": b, "lanes": n} for n in (1, 8) for r in (2, 4, 8, 16) for b in (1, 16)],
-            "warp": [{"rows": r, "block": b} for r in (2, 4, 8) for b in (1, 32)]}
-
-
-def _set(be, knobs: dict) -> None:
-    for k, v in knobs.items():
-        setattr(be, k, v)
-#: FP32 lanes per SM by compute capability (NVIDIA's tables): Hopper, Ada, GA10x 128;
-#: GA100, Volta 64.
+PASSBANDS = {
+    "narrow": dict(kind="hyperfan", slope1=0.6, slope2=0.8, bw=0.03, hypercone_bw=0.03),
+    "wide": dict(kind="hyperfan", slope1=0.0, slope2=1.4, bw=0.05, hypercone_bw=0.03),
+}
+#: Tiled layouts swept (columns x rows per work-group, per work-item, halo, quads per block).
+LAYOUTS = [dict(tu=tu, tv=tv, q=q, r=r, hu=h, hv=h, qb=qb) for tu, tv, q, r, h, qb in [
+    (80, 16, 5, 2, 16, 8), (80, 16, 5, 1, 16, 8), (96, 16, 3, 2, 16, 8), (56, 16, 7, 1, 16, 8),
+    (80, 16, 5, 2, 8, 8), (40, 16, 5, 2, 16, 8), (84, 16, 7, 2, 12, 8), (80, 24, 5, 2, 12, 8),
+    (80, 8, 5, 1, 16, 8), (80, 16, 5, 2, 16, 32), (56, 8, 7, 1, 16, 8), (80, 16, 5, 2, 16, 2),
+]]
+#: Warp compiles each layout with NVRTC: fewer of them.
+WARP_LAYOUTS = 6
+COUNTS = (500, 1000, 2000, 4000, 10000, 20000, 40000, 80000, 160000)
+#: FP32 lanes per SM by compute capability (NVIDIA's tables): Hopper, Ada, GA10x 128; GA100, Volta 64.
 LANES = {(9, 0): 128, (8, 9): 128, (8, 6): 128, (8, 7): 128, (8, 0): 64, (7, 0): 64, (7, 5): 64}
 
 
-def scene_lf(views: int, size: int, channels: int) -> tuple[np.ndarray, np.ndarray]:
-    """The demo scene (three textured planes and an occluder) at another size, and its noisy copy."""
-    sc = simulate.demo_scene(geometry={"views": [views, views], "size": [size, size], "channels": channels})
-    r = simulate.render(sc)
-    return r.clean, r.observed
+def scene_lf(views: int, size: int, tile: int) -> np.ndarray:
+    """The demo scene's noisy light field at ``size`` pixels per view, tiled ``tile`` x ``tile``
+    in (v, u) (a large view without rendering one)."""
+    sc = simulate.demo_scene(geometry={"views": [views, views], "size": [size, size], "channels": 3})
+    lf = simulate.render(sc).observed
+    return np.ascontiguousarray(np.tile(lf, (1, 1, tile, tile, 1))) if tile > 1 else lf
 
 
-def vignetting(shape4) -> np.ndarray:
-    """A per-sample weight (Nt, Ns, Nv, Nu) in [0.5, 1]: 1 at each view's centre, falling as
-    the squared radius (a lens's vignetting), float32."""
-    nv, nu = shape4[2:]
-    v = (np.arange(nv) - (nv - 1) / 2) / max(nv / 2, 1)
-    u = (np.arange(nu) - (nu - 1) / 2) / max(nu / 2, 1)
-    w = 1.0 - 0.25 * (v[:, None] ** 2 + u[None, :] ** 2)
-    return np.broadcast_to(w.astype(np.float32), shape4).copy()
+def gpu_peak() -> dict:
+    """FP32 FMA peak of GPU 0 from its own properties (SMs x FP32 lanes x boost clock)."""
+    try:
+        import cupy as cp
 
-
-# --- the cuFFT baseline ---------------------------------------------------------------------
+        p = cp.cuda.runtime.getDeviceProperties(0)
+    except Exception:  # no cupy or no GPU: a CPU run reports no GPU peak
+        return {}
+    cc = (int(p["major"]), int(p["minor"]))
+    lanes = LANES.get(cc, 128)
+    sms, mhz = int(p["multiProcessorCount"]), p["clockRate"] / 1e3
+    name = p["name"].decode() if isinstance(p["name"], bytes) else str(p["name"])
+    return {"device": name, "sms": sms, "fp32_lanes_per_sm": lanes, "clock_mhz": mhz, "compute_capability": cc,
+            "peak_fma_per_s": sms * lanes * mhz * 1e6,
+            "source": "cupy device properties (multiProcessorCount, clockRate = max boost clock) x FP32 lanes/SM"}
 
 
 class CupyLinear:
-    """Full 4D linear (zero-padded) normalised filter on the GPU, data resident."""
+    """The baseline: full 4D linear (zero-padded) normalised filter by cuFFT, data resident."""
 
-    def __init__(self, x: np.ndarray, kernel: np.ndarray, dtype, weight: np.ndarray | None = None):
+    def __init__(self, x: np.ndarray, kernel: np.ndarray):
         import cupy as cp
 
         self.cp = cp
         n = x.shape[:4]
         self.size = reference.linear_size(n, kernel.shape)
-        self.origin = tuple(k // 2 for k in kernel.shape)
-        self.crop = tuple(slice(o, o + m) for o, m in zip(self.origin, n))
-        self.dtype = dtype
-        self.w = None if weight is None else cp.asarray(weight.astype(dtype))
-        self.x = cp.asarray(x.astype(dtype)) if weight is None else cp.asarray((x * weight[..., None]).astype(dtype))
-        self.K = cp.fft.rfftn(cp.asarray(kernel.astype(dtype)), s=self.size, axes=(0, 1, 2, 3))
+        o = tuple(k // 2 for k in kernel.shape)
+        self.crop = tuple(slice(a, a + m) for a, m in zip(o, n))
+        self.x = cp.asarray(x)
+        self.K = cp.fft.rfftn(cp.asarray(kernel.astype(np.float32)), s=self.size, axes=(0, 1, 2, 3))
 
     def _filter(self, a):
-        cp = self.cp
-        X = cp.fft.rfftn(a, s=self.size, axes=(0, 1, 2, 3))
+        X = self.cp.fft.rfftn(a, s=self.size, axes=(0, 1, 2, 3))
         X *= self.K
-        return cp.fft.irfftn(X, s=self.size, axes=(0, 1, 2, 3))[self.crop]
+        return self.cp.fft.irfftn(X, s=self.size, axes=(0, 1, 2, 3))[self.crop]
 
     def run(self):
-        """The normalised output on the device (channels, then the weight: ones or the map)."""
         cp = self.cp
-        w = self._filter(cp.ones(self.x.shape[:4], dtype=self.dtype) if self.w is None else self.w)
+        w = self._filter(cp.ones(self.x.shape[:4], dtype=cp.float32))
         out = cp.stack([self._filter(self.x[..., c]) for c in range(self.x.shape[-1])], axis=-1)
         out /= w[..., None]
         return out
 
-    def time(self, reps: int) -> dict:
-        cp = self.cp
-        self.run()
-        cp.cuda.Device().synchronize()
-        ts = []
-        for _ in range(reps):
-            a, b = cp.cuda.Event(), cp.cuda.Event()
-            a.record()
-            self.run()
-            b.record()
-            b.synchronize()
-            ts.append(cp.cuda.get_elapsed_time(a, b) / 1e3)
+
+def cuda_time(fn, reps: int) -> dict:
+    """Median of ``reps`` runs of ``fn`` timed by CUDA events, after one warm-up."""
+    import cupy as cp
+
+    fn()
+    cp.cuda.Device().synchronize()
+    ts = []
+    for _ in range(reps):
+        a, b = cp.cuda.Event(), cp.cuda.Event()
+        a.record()
+        fn()
+        b.record()
+        b.synchronize()
+        ts.append(cp.cuda.get_elapsed_time(a, b) / 1e3)
+    return {"median_s": statistics.median(ts), "min_s": min(ts), "max_s": max(ts), "reps": reps}
+
+
+def baselines(lf: np.ndarray, kernels: dict, reps: int) -> dict:
+    """cuFFT over the whole light field per passband, and one channel's bare circular pair."""
+    import cupy as cp
+
+    out = {}
+    for name, kernel in kernels.items():
+        b = CupyLinear(lf, kernel)
+        out[name] = {"name": "cupy/cuFFT float32, linear normalised, 3 channels + weight", **cuda_time(b.run, reps)}
+        del b
         cp.get_default_memory_pool().free_all_blocks()
-        return {"median_s": statistics.median(ts), "min_s": min(ts), "max_s": max(ts), "reps": reps}
-
-
-def exact_reference(x: np.ndarray, kernel: np.ndarray, have_cupy: bool, weight: np.ndarray | None = None) -> np.ndarray:
-    """The exact (float64) linear filter output, (Nt, Ns, Nv, Nu, C)."""
-    if have_cupy:
-        ref = CupyLinear(x, kernel, np.float64, weight)
-        out = ref.cp.asnumpy(ref.run())
-        del ref
-        return out
-    return reference.convolve_fft(x.astype(np.float64), kernel, None, weight, clamp=False)
-
-
-def gpu_peak(be) -> dict:
-    """FP32 peak of the backend's device, from the device's own numbers (state what was used)."""
-    try:
-        import cupy as cp
-
-        p = cp.cuda.runtime.getDeviceProperties(0)
-        cc = (int(p["major"]), int(p["minor"]))
-        lanes = LANES.get(cc, 128)
-        sms, mhz = int(p["multiProcessorCount"]), p["clockRate"] / 1e3
-        name = p["name"].decode() if isinstance(p["name"], bytes) else str(p["name"])
-        return {"device": name, "sms": sms, "fp32_lanes_per_sm": lanes, "clock_mhz": mhz, "compute_capability": cc,
-                "peak_fma_per_s": sms * lanes * mhz * 1e6, "peak_flops": 2 * sms * lanes * mhz * 1e6,
-                "source": "cupy device properties (multiProcessorCount, clockRate = max boost clock) x FP32 lanes/SM"}
-    except Exception:  # no cupy or no GPU: a CPU run has no meaningful FP32 peak here
-        return {}
-
-
-# --- one kernel backend ----------------------------------------------------------------------
-
-
-def bench_backend(name: str, lf: np.ndarray, exact: np.ndarray, taps_all: fir.Taps, base_s: float,
-                  peak: dict, args, weight: np.ndarray | None = None) -> dict:
-    be = backends.get(name)
-    default = {k: getattr(be, k) for k in VARIANTS[name][0]}
-    r = Renderer(lf, weight, backend=be)
-    nt, ns, nv, nu, nc = lf.shape
-    ct = ((nt - 1) // 2, (ns - 1) // 2)
-    ex_view = exact[ct]
-    out = {"backend": name, "device": be.label, "default_variant": default, "variants": [], "slice": [], "full": []}
-    kept = {f: taps_all.keep(fraction=f) for f in sorted(set(FRACTIONS) | set(FULL_FRACTIONS) | {args.variant_fraction})}
-
-    def in_view(t: fir.Taps, view) -> int:
-        o = t.offsets
-        ok = (o[:, 0] + view[0] >= 0) & (o[:, 0] + view[0] < nt) & (o[:, 1] + view[1] >= 0) & (o[:, 1] + view[1] < ns)
-        return int(ok.sum())
-
-    vt = kept[args.variant_fraction]
-    mads = in_view(vt, ct) * nv * nu * nc
-    for knobs in VARIANTS[name] if not args.quick else [default, {**default, "block": 32}]:
-        _set(be, knobs)
-        try:
-            t = timeit(lambda: r.render_slice(vt, ct), reps=args.reps)
-        except Exception as exc:  # one failing variant must not end the run
-            out["variants"].append({**knobs, "error": f"{type(exc).__name__}: {exc}"})
-            continue
-        out["variants"].append({**knobs, **t, "mad_per_s": mads / t["median_s"], "default": knobs == default})
-    ok = [v for v in out["variants"] if "median_s" in v]
-    best = min(ok, key=lambda v: v["median_s"])
-    out["best_variant"] = {k: best[k] for k in default}
-    _set(be, out["best_variant"])
-    for f in FRACTIONS:
-        t = kept[f]
-        img = r.render_slice(t, ct, clamp=False)
-        tm = timeit(lambda: r.render_slice(t, ct), reps=args.reps)
-        m = in_view(t, ct) * nv * nu * nc
-        row = {"fraction": f, "taps": len(t), **tm, "psnr_exact": metrics.psnr(img, ex_view),
-               "max_err": float(np.abs(img - ex_view).max()), "speedup_vs_full_fft": base_s / tm["median_s"],
-               "mad_per_s": m / tm["median_s"]}
-        if peak:
-            row["fraction_of_fp32_peak"] = row["mad_per_s"] / peak["peak_fma_per_s"]
-        out["slice"].append(row)
-    for f in FULL_FRACTIONS:
-        t = kept[f]
-        y = r.convolve(t, clamp=False)
-        tm = timeit(lambda: r.convolve(t), reps=max(1, args.reps // 2), warmup=0)
-        out["full"].append({"fraction": f, "taps": len(t), **tm, "psnr_exact": metrics.psnr(y, exact),
-                            "speedup_vs_full_fft": base_s / tm["median_s"]})
-    _set(be, default)
+    x = cp.asarray(lf[..., 0])
+    H = cp.asarray(np.ones(lf.shape[:3] + (lf.shape[3] // 2 + 1,), dtype=np.float32))
+    out["bare"] = {"name": "cupy/cuFFT float32, one channel, circular rfftn * H * irfftn",
+                   **cuda_time(lambda: cp.fft.irfftn(cp.fft.rfftn(x, axes=(0, 1, 2, 3)) * H, s=lf.shape[:4],
+                                                     axes=(0, 1, 2, 3)), reps)}
+    del x, H
+    cp.get_default_memory_pool().free_all_blocks()
     return out
 
 
-def engine_check(lf: np.ndarray, pb, K, exact: np.ndarray, args, weight: np.ndarray | None = None) -> dict:
-    """gpulf's own GPU path: ``gpulf.filter(method="frequency", engine="cupy")`` end to end
-    (host arrays in and out), its time and its agreement with the exact result."""
-    import gpulf
+def in_view(t: fir.Taps, view, grid) -> int:
+    o = t.offsets
+    return int(((o[:, 0] + view[0] >= 0) & (o[:, 0] + view[0] < grid[0])
+                & (o[:, 1] + view[1] >= 0) & (o[:, 1] + view[1] < grid[1])).sum())
 
-    try:
-        y = gpulf.filter(lf, pb, "frequency", support=K, engine="cupy", clamp=False, weight=weight)
-        t = timeit(lambda: gpulf.filter(lf, pb, "frequency", support=K, engine="cupy", clamp=False, weight=weight),
-                   reps=max(1, args.reps // 2))
-        return {"name": "gpulf.filter(frequency, engine=cupy), host in/out", **t,
-                "max_err_vs_exact": float(np.abs(y - exact).max()), "psnr_exact": metrics.psnr(y, exact)}
-    except Exception as exc:
-        traceback.print_exc()
-        return {"error": f"{type(exc).__name__}: {exc}"}
+
+def bench_backend(name: str, lf: np.ndarray, sets: dict, exact: dict, base: dict, peak: dict, args, clock) -> dict:
+    be = backends.get(name, "cuda" if name == "warp" and peak else None)
+    nt, ns, nv, nu, nc = lf.shape
+    c = ((nt - 1) // 2, (ns - 1) // 2)
+    res = {"backend": name, "device": be.label, "sweep": [], "slice": [], "full": [], "precision": []}
+    r = Renderer(lf, backend=be)
+    rh = None
+    fma = peak.get("peak_fma_per_s")
+
+    def row(kind, setname, taps, seconds, **extra):
+        mads = in_view(taps, c, (nt, ns)) * nv * nu * nc
+        d = {"kind": kind, "set": setname, "taps": len(taps), "median_s": seconds, "mad_per_s": mads / seconds,
+             "speedup_vs_cufft": base[setname]["median_s"] / seconds if base else None, **extra}
+        if fma:
+            d["fraction_of_fp32_peak"] = d["mad_per_s"] / fma
+        return d
+
+    layouts = (LAYOUTS if name != "warp" else LAYOUTS[:WARP_LAYOUTS]) if not args.quick else LAYOUTS[:2]
+    best = {}
+    for setname, (pb, all_taps, count) in sets.items():
+        t = all_taps.keep(count=min(count, len(all_taps)))
+        be.tiled = False
+        for rows in ((4, 8) if not args.quick else (8,)):
+            be.rows = rows
+            tm = timeit(lambda: r.render_slice(t, c, method="spatial"), reps=args.reps)
+            res["sweep"].append(row("sweep", setname, t, tm["median_s"], kernel=f"gather, rows {rows}"))
+        be.tiled = True
+        for lay in layouts:
+            be.tile = tiles.TileConfig(**lay)
+            try:
+                tm = timeit(lambda: r.render_slice(t, c, method="spatial"), reps=args.reps)
+            except Exception as exc:  # one failing layout must not end the run
+                res["sweep"].append({"kind": "sweep", "set": setname, "kernel": f"tiled {lay}", "error": str(exc)})
+                continue
+            fill = tiles.pack(t.offsets, t.weights, be.tile).fill
+            res["sweep"].append(row("sweep", setname, t, tm["median_s"], kernel=f"tiled {lay}", fill=fill, layout=lay))
+        ok = [s for s in res["sweep"] if s["set"] == setname and "layout" in s]
+        best[setname] = min(ok, key=lambda s: s["median_s"])["layout"]
+        clock.log(f"{name} {setname}: best layout {best[setname]}")
+    # one layout for both passbands: the best summed time
+    tot = {}
+    for s in res["sweep"]:
+        if "layout" in s:
+            tot.setdefault(json.dumps(s["layout"], sort_keys=True), []).append(s["median_s"])
+    layout = json.loads(min((k for k, v in tot.items() if len(v) == len(sets)), key=lambda k: sum(tot[k])))
+    be.tile, be.tiled = tiles.TileConfig(**layout), True
+    res["layout"] = layout
+    for setname, (pb, all_taps, count) in sets.items():
+        ex = exact[setname]
+        counts = [k for k in COUNTS if k <= len(all_taps)] if not args.quick else [count // 4, count, count * 4]
+        for k in counts:
+            t = all_taps.keep(count=k)
+            img = r.render_slice(t, c, method="spatial", clamp=False)
+            tm = timeit(lambda: r.render_slice(t, c, method="spatial"), reps=args.reps)
+            res["slice"].append(row("slice", setname, t, tm["median_s"], psnr_exact=metrics.psnr(img, ex),
+                                    max_err=float(np.abs(img - ex).max())))
+        keep40 = keep_for([s for s in res["slice"] if s["set"] == setname], 40.0)
+        res.setdefault("keep40", {})[setname] = keep40["taps"] if keep40 else None
+        n40 = keep40["taps"] if keep40 else count
+        t = all_taps.keep(count=n40)
+        # reduced precision at that count: half storage, half taps
+        if rh is None:
+            rh = Renderer(lf, backend=be, storage="half")
+        for label, rr, tt in (("float32 storage, float32 taps", r, t), ("half storage", rh, t),
+                              ("half taps", r, fir.Taps(t.offsets, t.weights.astype(np.float16).astype(np.float32)))):
+            img = rr.render_slice(tt, c, method="spatial", clamp=False)
+            tm = timeit(lambda: rr.render_slice(tt, c, method="spatial"), reps=args.reps)
+            res["precision"].append(row("precision", setname, tt, tm["median_s"], variant=label,
+                                        psnr_exact=metrics.psnr(img, ex)))
+        # the full 4D output
+        views = [(0, 0), c, (nt - 1, ns // 3)]
+        y = r.convolve(t, clamp=False)
+        tm = timeit(lambda: r.convolve(t), reps=max(1, args.reps // 3), warmup=0)
+        full = {"kind": "full", "set": setname, "taps": len(t), "median_s": tm["median_s"],
+                "speedup_vs_cufft": base[setname]["median_s"] / tm["median_s"] if base else None,
+                "psnr_exact_views": {str(v): metrics.psnr(y[v], exact_views[setname][v]) for v in views
+                                     if v in exact_views[setname]}}
+        res["full"].append(full)
+        del y
+        clock.log(f"{name} {setname}: slice, precision and full done")
+        dump(args, {"partial": res})
+    return res
 
 
 def keep_for(rows: list[dict], psnr: float) -> dict | None:
-    """The row of the smallest kept fraction such that it and every larger fraction reach ``psnr``."""
+    """The row of the smallest tap count from which every larger count reaches ``psnr``."""
     best = None
-    for r in sorted(rows, key=lambda r: -r["fraction"]):
+    for r in sorted(rows, key=lambda r: -r["taps"]):
         if r["psnr_exact"] < psnr:
             break
         best = r
     return best
 
 
-def summarise(res: dict) -> str:
-    lines = []
-    base = res["baseline"]
-    lines.append(f"baseline: {base['name']} full 4D filter, median {base['median_s'] * 1e3:.2f} ms "
-                 f"(min {base['min_s'] * 1e3:.2f}, max {base['max_s'] * 1e3:.2f})")
-    if res.get("peak"):
-        p = res["peak"]
-        lines.append(f"FP32 peak used: {p['sms']} SMs x {p['fp32_lanes_per_sm']} lanes x {p['clock_mhz']:.0f} MHz = "
-                     f"{p['peak_fma_per_s'] / 1e12:.1f} T FMA/s ({p['peak_flops'] / 1e12:.1f} TFLOP/s)")
-    if res.get("engine"):
-        e = res["engine"]
-        lines.append(f"{e['name']}: median {e['median_s'] * 1e3:.1f} ms, max error vs exact {e['max_err_vs_exact']:.2e}"
-                     if "error" not in e else f"cupy engine failed: {e['error']}")
-    for b in res["kernels"]:
-        if "error" in b:
-            lines.append(f"\n{b['backend']}: failed: {b['error']}")
-            continue
-        lines.append(f"\n### {b['backend']} on {b['device']}\n")
-        lines.append("kernel variants (rows per work-item, taps per accumulation block, columns per work-item) at "
-                     f"{res['variant_fraction']:.0%} of the taps, slice:\n")
-        knobs = list(b["default_variant"])
-        lines.append(markdown(b["variants"], [*knobs, "median_s", "min_s", "max_s", "mad_per_s", "default"],
-                              {"median_s": ".4f", "min_s": ".4f", "max_s": ".4f", "mad_per_s": ".3g"}))
-        lines.append(f"\nslice (best variant {b['best_variant']}):\n")
-        lines.append(markdown(b["slice"], ["fraction", "taps", "median_s", "psnr_exact", "max_err", "speedup_vs_full_fft",
-                                           "mad_per_s", "fraction_of_fp32_peak"],
-                              {"median_s": ".4f", "psnr_exact": ".1f", "max_err": ".2e", "speedup_vs_full_fft": ".2f",
-                               "mad_per_s": ".3g", "fraction_of_fp32_peak": ".3f"}))
-        lines.append("\nfull 4D:\n")
-        lines.append(markdown(b["full"], ["fraction", "taps", "median_s", "psnr_exact", "speedup_vs_full_fft"],
-                              {"median_s": ".3f", "psnr_exact": ".1f", "speedup_vs_full_fft": ".3f"}))
-        s = keep_for(b["slice"], 40.0)
-        if s is not None:
-            lines.append(f"\nsmallest kept fraction from which every larger one keeps PSNR >= 40 dB against exact: "
-                         f"{s['fraction']:.1%} ({s['psnr_exact']:.1f} dB): slice {s['median_s'] * 1e3:.2f} ms, "
-                         f"speed-up {s['speedup_vs_full_fft']:.2f}x over the full filter ({base['name']})")
-    return "\n".join(lines)
+exact_views: dict = {}
+
+
+def dump(args, res: dict) -> None:
+    """What has been measured so far, in case the run is cut short."""
+    out = Path(args.out or Path(__file__).resolve().parent / "results")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{args.name}-partial.json").write_text(json.dumps(res, indent=1, default=str))
 
 
 def run(args) -> None:
     progress.set_quiet(True)
-    res: dict = {"machine": machine(), "args": vars(args), "variant_fraction": args.variant_fraction}
-    nv = 64 if args.quick else args.size
-    views = 9 if args.quick else args.views
-    t0 = time.perf_counter()
-    _, lf = scene_lf(views, nv, 3)
-    # a smooth vignetting-like weight in [0.5, 1] (the weighted kernels' path)
-    weight = vignetting(lf.shape[:4]) if args.weighted else None
-    pb = design.passband("hyperfan", slope1=0, slope2=1.4, bw=0.05, hypercone_bw=0.03)
-    K = fir.kernel_support(pb, lf.shape[:2])
-    kernel, _ = fir.design_kernel(pb, K, dtype=np.float64)
-    taps_all = fir.Taps.from_kernel(kernel, tuple(k // 2 for k in K))
-    res["setup"] = {"shape": list(lf.shape), "passband": pb.to_dict(), "support": list(K), "taps": len(taps_all),
-                    "setup_s": time.perf_counter() - t0}
-    print(f"light field {lf.shape}, support {K}, {len(taps_all)} taps", flush=True)
-    try:
-        import cupy  # noqa: F401
-
-        have_cupy = cupy.cuda.runtime.getDeviceCount() > 0
-    except Exception:
-        have_cupy = False
-    exact = exact_reference(lf, kernel, have_cupy, weight)
-    if have_cupy:
-        base = CupyLinear(lf, kernel.astype(np.float32), np.float32, weight)
-        bt = base.time(args.reps)
-        y = base.cp.asnumpy(base.run())
-        res["baseline"] = {"name": "cupy/cuFFT float32", **bt, "psnr_exact": metrics.psnr(y, exact)}
-        del base
-    else:
-        import os
-
-        k32 = kernel.astype(np.float32)
-        bt = timeit(lambda: reference.convolve_fft(lf, k32, None, weight, workers=-1), reps=max(1, args.reps // 2))
-        res["baseline"] = {"name": f"scipy.fft float32 ({os.cpu_count()} threads)", **bt}
-    print(f"baseline {res['baseline']['name']}: {res['baseline']['median_s']:.4f} s", flush=True)
-    res["peak"] = gpu_peak(None) if have_cupy else {}
+    clock = RunClock()
+    res: dict = {"machine": machine(), "args": vars(args)}
+    views, size, tile = (9, 32, 2) if args.quick else (args.views, args.scene_size, args.size // args.scene_size)
+    lf = scene_lf(views, size, tile)
+    nt, ns, nv, nu, nc = lf.shape
+    c = ((nt - 1) // 2, (ns - 1) // 2)
+    clock.log(f"light field {lf.shape}")
+    peak = gpu_peak()
+    res["peak"] = peak
+    on_gpu = bool(peak)
+    sets, kernels = {}, {}
+    counts = {"narrow": args.narrow_taps, "wide": args.wide_taps}
+    for name, spec in PASSBANDS.items():
+        spec = dict(spec)
+        pb = design.passband(spec.pop("kind"), **spec)
+        K = fir.kernel_support(pb, (nt, ns))
+        kernel, _ = fir.design_kernel(pb, K, dtype=np.float64)
+        all_taps = fir.Taps.from_kernel(kernel, tuple(k // 2 for k in K))
+        sets[name] = (pb, all_taps, counts[name] if not args.quick else max(50, counts[name] // 20))
+        kernels[name] = kernel
+    res["setup"] = {"shape": list(lf.shape), "passbands": PASSBANDS, "taps": {k: len(v[1]) for k, v in sets.items()}}
+    # the exact views (float64 slice FFT: the frequency method's filter)
+    eng = "cupy" if on_gpu else "scipy"
+    exact = {}
+    for name, (pb, _, _) in sets.items():
+        fast = slice_fft.SliceFFT(lf, engine=eng, precision="double")
+        exact_views[name] = {v: fast.render(pb, v, clamp=False) for v in [(0, 0), c, (nt - 1, ns // 3)]}
+        exact[name] = exact_views[name][c]
+        fast.release()
+        del fast
+    clock.log("exact views done")
+    res["baseline"] = baselines(lf, kernels, args.reps) if on_gpu else {}
+    if not on_gpu:  # a CPU check: the SciPy linear filter over the whole light field
+        for name, (pb, _, _) in sets.items():
+            res["baseline"][name] = {"name": "scipy.fft linear normalised (all threads)",
+                                     **timeit(lambda: reference.filter_fft(lf, pb(fir.kernel_support(pb, (nt, ns))),
+                                                                           linear=True, workers=-1), reps=1)}
+    clock.log("baselines done")
+    dump(args, res)
+    # the exact slice by 2D FFTs on the engine
+    res["slice_fft"] = []
+    for name, (pb, _, _) in sets.items():
+        fast = slice_fft.SliceFFT(lf, engine=eng)
+        t0 = time.perf_counter()
+        img = fast.render(pb, c, clamp=False)
+        first = time.perf_counter() - t0
+        further = []
+        for v in [(c[0], c[1] + 1), (c[0] + 1, c[1]), (c[0] + 1, c[1] + 1), (c[0], c[1] - 1), (c[0] - 1, c[1])]:
+            t0 = time.perf_counter()
+            fast.render(pb, v)
+            further.append(time.perf_counter() - t0)
+        b = res["baseline"][name]["median_s"]
+        res["slice_fft"].append({"set": name, "engine": eng, "first_s": first, "further_s": statistics.median(further),
+                                 "first_over_cufft": first / b, "further_over_cufft": statistics.median(further) / b,
+                                 "max_err_vs_float64": float(np.abs(img - exact[name]).max())})
+        fast.release()
+        del fast
+    clock.log("slice fft done")
+    dump(args, res)
     res["kernels"] = []
     for name in args.backends.split(","):
         try:
-            res["kernels"].append(bench_backend(name, lf, exact, taps_all, res["baseline"]["median_s"], res["peak"], args,
-                                                weight))
+            res["kernels"].append(bench_backend(name, lf, sets, exact, res["baseline"], peak, args, clock))
         except Exception as exc:
             traceback.print_exc()
             res["kernels"].append({"backend": name, "error": f"{type(exc).__name__}: {exc}"})
-        print(f"{name} done at {time.perf_counter() - t0:.0f} s", flush=True)
-    if have_cupy:
-        res["engine"] = engine_check(lf, pb, K, exact, args, weight)
+        clock.log(f"{name} done")
+    res["clock"] = clock.summary()
     text = summarise(res)
     print(text)
-    rows = [{"backend": b["backend"], "kind": kind, **row} for b in res["kernels"] if "error" not in b
-            for kind in ("variants", "slice", "full") for row in b[kind]]
+    rows = [{"backend": b["backend"], **row} for b in res["kernels"] if "error" not in b
+            for kind in ("sweep", "slice", "precision", "full") for row in b[kind]]
     stem = write_results(args.name, rows, res, text, args.out)
     print(f"wrote {stem}.json/.csv/.md", flush=True)
+
+
+def summarise(res: dict) -> str:
+    lines = [f"light field {res['setup']['shape']}; taps in the support: {res['setup']['taps']}"]
+    for k, b in res["baseline"].items():
+        lines.append(f"baseline {k}: {b['name']}: median {b['median_s'] * 1e3:.2f} ms")
+    if res.get("peak"):
+        p = res["peak"]
+        lines.append(f"FP32 peak: {p['sms']} SMs x {p['fp32_lanes_per_sm']} lanes x {p['clock_mhz']:.0f} MHz = "
+                     f"{p['peak_fma_per_s'] / 1e12:.1f} T FMA/s ({p['device']})")
+    lines.append("\nexact slice by 2D FFTs:\n")
+    lines.append(markdown(res["slice_fft"], ["set", "engine", "first_s", "further_s", "first_over_cufft",
+                                             "further_over_cufft", "max_err_vs_float64"],
+                          {"first_s": ".4f", "further_s": ".4f", "first_over_cufft": ".3f", "further_over_cufft": ".4f",
+                           "max_err_vs_float64": ".1e"}))
+    f3 = {"median_s": ".5f", "mad_per_s": ".3g", "fraction_of_fp32_peak": ".3f", "speedup_vs_cufft": ".2f",
+          "psnr_exact": ".1f", "max_err": ".1e", "fill": ".2f"}
+    for b in res["kernels"]:
+        if "error" in b:
+            lines.append(f"\n{b['backend']}: failed: {b['error']}")
+            continue
+        lines.append(f"\n### {b['backend']} on {b['device']}\n\nkernel sweep (one slice):\n")
+        lines.append(markdown(b["sweep"], ["set", "kernel", "taps", "median_s", "mad_per_s", "fraction_of_fp32_peak",
+                                           "fill", "speedup_vs_cufft"], f3))
+        lines.append(f"\nslice by the tiled kernel, layout {b['layout']}:\n")
+        lines.append(markdown(b["slice"], ["set", "taps", "median_s", "psnr_exact", "max_err", "mad_per_s",
+                                           "fraction_of_fp32_peak", "speedup_vs_cufft"], f3))
+        lines.append(f"\ntap counts from which every larger count keeps >= 40 dB: {b.get('keep40')}\n")
+        lines.append(markdown(b["precision"], ["set", "variant", "taps", "median_s", "psnr_exact", "speedup_vs_cufft"],
+                              f3))
+        lines.append("\nfull 4D by the tiled kernel:\n")
+        lines.append(markdown(b["full"], ["set", "taps", "median_s", "speedup_vs_cufft", "psnr_exact_views"],
+                              {"median_s": ".3f", "speedup_vs_cufft": ".3f"}))
+    return "\n".join(lines)
 
 
 def plot(path: str) -> None:
@@ -338,18 +389,28 @@ def plot(path: str) -> None:
     for b in res["kernels"]:
         if "error" in b:
             continue
-        s = b["slice"]
-        axes[0].loglog([r["median_s"] for r in s], [10 ** (-r["psnr_exact"] / 20) for r in s], "o-",
-                       label=f"{b['backend']} slice")
-        axes[1].semilogx([r["fraction"] for r in s], [r["speedup_vs_full_fft"] for r in s], "o-", label=b["backend"])
-    axes[0].axvline(res["baseline"]["median_s"], color="k", ls="--", label=res["baseline"]["name"] + " (full 4D)")
+        for setname in PASSBANDS:
+            s = [r for r in b["slice"] if r["set"] == setname]
+            axes[0].loglog([r["median_s"] for r in s], [10 ** (-r["psnr_exact"] / 20) for r in s], "o-",
+                           label=f"{b['backend']} slice, {setname}")
+    for setname, base in res["baseline"].items():
+        if setname in PASSBANDS:
+            axes[0].axvline(base["median_s"], ls="--", color="k" if setname == "wide" else "grey",
+                            label=f"cuFFT whole light field ({setname})")
+    for r in res["slice_fft"]:
+        axes[0].plot([r["further_s"]], [1e-7], "s", label=f"exact slice FFT, further view ({r['set']})")
     axes[0].set_xlabel("time per 2D slice (s)")
     axes[0].set_ylabel("RMS error vs exact (10^(-PSNR/20))")
-    axes[0].legend(fontsize=8)
-    axes[0].set_title("accuracy vs time")
-    axes[1].set_xlabel("kept tap fraction")
-    axes[1].set_ylabel(f"speed-up over {res['baseline']['name']} (full 4D)")
-    axes[1].legend(fontsize=8)
+    axes[0].legend(fontsize=7)
+    axes[0].set_title("accuracy vs time, one view")
+    for b in res["kernels"]:
+        if "error" in b:
+            continue
+        sw = [r for r in b["sweep"] if "median_s" in r]
+        axes[1].bar([f"{b['backend'][:2]} {r['set'][:1]} {i}" for i, r in enumerate(sw)],
+                    [r.get("fraction_of_fp32_peak", 0) for r in sw])
+    axes[1].set_ylabel("fraction of FP32 FMA peak")
+    axes[1].tick_params(axis="x", labelrotation=90, labelsize=6)
     axes[1].set_title(res["machine"].get("gpu") or res["machine"]["cpu"])
     fig.tight_layout()
     print(f"wrote {save_png(fig, path)}")
@@ -359,12 +420,12 @@ def main() -> None:
     ap = parser(__doc__)
     ap.add_argument("--backends", default="opencl,warp", help="comma-separated kernel backends (default opencl,warp)")
     ap.add_argument("--views", type=int, default=17, help="views per side (default 17)")
-    ap.add_argument("--size", type=int, default=256, help="pixels per side of a view (default 256)")
-    ap.add_argument("--reps", type=int, default=7, help="timed repetitions (median reported)")
-    ap.add_argument("--variant-fraction", type=float, default=0.05, help="kept fraction for the variant sweep")
-    ap.add_argument("--quick", action="store_true", help="9x9x64x64x3, few variants: a check, not a benchmark")
-    ap.add_argument("--weighted", action="store_true",
-                    help="give the light field a vignetting weight map (the kernels' weighted path)")
+    ap.add_argument("--size", type=int, default=1024, help="pixels per side of a view (default 1024)")
+    ap.add_argument("--scene-size", type=int, default=128, help="rendered view size, tiled up to --size (default 128)")
+    ap.add_argument("--narrow-taps", type=int, default=2000, help="taps of the narrow hyperfan's sweep (default 2000)")
+    ap.add_argument("--wide-taps", type=int, default=40000, help="taps of the wide hyperfan's sweep (default 40000)")
+    ap.add_argument("--reps", type=int, default=5, help="timed repetitions (median reported)")
+    ap.add_argument("--quick", action="store_true", help="9x9x64x64x3, two layouts: a check, not a benchmark")
     ap.add_argument("--name", default="gpu", help="result file name (default gpu)")
     ap.add_argument("--out", default=None, help="result folder (default bench/results)")
     ap.add_argument("--plot", metavar="JSON", help="only draw the PNG of a results file")

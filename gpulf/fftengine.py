@@ -137,6 +137,18 @@ class Engine:
             x = x[(slice(None),) * ax + (crop[ax],)]
         return self._irfft(x, shape[3], 3)[..., crop[3]]
 
+    def rfft2(self, a: Any, shape: Sequence[int]) -> Any:
+        """2D spectra over the last two axes of a real array zero-padded to ``shape``
+        (``rfft2(a, s=shape)``), for the exact slice (:mod:`gpulf.slice_fft`)."""
+        x = self._rfft(self.upload(a), shape[1], -1)
+        return self._fft(x, shape[0], -2)
+
+    def irfft2(self, X: Any, shape: Sequence[int], crop: Sequence[slice]) -> Any:
+        """The cropped part of ``irfft2(X, s=shape)`` over the last two axes; ``X`` is
+        overwritten."""
+        x = self._ifft(X, -2)[..., crop[0], :]
+        return self._irfft(x, shape[1], -1)[..., crop[1]]
+
     # 1D primitives of the axis-by-axis transforms. _fft may and _ifft must reuse the
     # memory of their input, which always belongs to the engine.
     def _rfft(self, a, n: int, axis: int):
@@ -291,6 +303,14 @@ class CupyEngine(Engine):
     def irfftn(self, X, shape, crop):
         with self._dev:
             return super().irfftn(X, shape, crop)
+
+    def rfft2(self, a, shape):
+        with self._dev:
+            return super().rfft2(a, shape)
+
+    def irfft2(self, X, shape, crop):
+        with self._dev:
+            return super().irfft2(X, shape, crop)
 
     def _rfft(self, a, n, axis):
         return self._fft_mod.rfft(a, n=n, axis=axis)

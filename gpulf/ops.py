@@ -11,16 +11,26 @@ Also re-exported as ``gpulf.render_slice``, ``gpulf.convolve``, ``gpulf.shift_su
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
 
 from . import _checks
 from . import backends as _backends
+from .errors import ParameterError, ParameterTypeError
+from . import slice_fft as _slice_fft
 from .backends import base as _base
 from .fir import Taps
+from .fir import design as _design_taps
+from .fir import kernel_support as _kernel_support
 
-__all__ = ["render_slice", "convolve", "shift_sum", "Renderer", "MIN_WEIGHT"]
+__all__ = ["render_slice", "convolve", "shift_sum", "Renderer", "plan_view", "MIN_WEIGHT", "VIEW_METHODS"]
+
+#: How one view is rendered: ``spatial`` (the gather kernels of a backend, with the taps
+#: given or designed and kept), ``fft`` (the exact slice by 2D FFTs, :mod:`gpulf.slice_fft`),
+#: ``auto`` (the one estimated faster, :func:`plan_view`).
+VIEW_METHODS = ("auto", "spatial", "fft")
 
 MIN_WEIGHT = _checks.MIN_WEIGHT
 
@@ -33,35 +43,59 @@ def _finish(out: np.ndarray, wout: np.ndarray | None, was_4d: bool, return_weigh
 
 def render_slice(
     lf: Any,
-    taps: Taps,
+    filter: Any,
     view: tuple[int, int] | None = None,
     weight: Any = None,
     *,
+    method: str = "auto",
+    keep: float | int | None = None,
+    support: Any = None,
+    engine: Any = None,
     backend: str | None = None,
     device: str | int | None = None,
     clamp: bool = True,
     min_weight: float = MIN_WEIGHT,
     return_weight: bool = False,
     precision: str = "single",
+    storage: str = "single",
+    return_info: bool = False,
 ):
-    """Filter one view of a light field: the gather convolution evaluated at ``(t0, s0)`` only.
+    """Filter one view of a light field: only the pixels of view ``(t0, s0)`` are computed.
 
-    ``out[v, u, c] = sum_i w_i W[p_i] x[p_i, c] / sum_i w_i W[p_i]`` with
-    ``p_i = (t0 + dt_i, s0 + ds_i, v + dv_i, u + du_i)`` over in-bounds samples. Memory
-    beyond the input: the output image and the taps.
+    Two methods compute the view (``method``):
+
+    - ``spatial``: the gather convolution with sparse taps on a kernel backend,
+      ``out[v, u, c] = sum_i w_i W[p_i] x[p_i, c] / sum_i w_i W[p_i]`` with
+      ``p_i = (t0 + dt_i, s0 + ds_i, v + dv_i, u + du_i)`` over in-bounds samples;
+      memory beyond the input: the output image and the taps.
+    - ``fft``: the exact slice by 2D FFTs (:mod:`gpulf.slice_fft`): for a passband, equal to
+      ``gpulf.filter(lf, passband, method="frequency")[t0, s0]`` to float32 round-off.
+    - ``auto`` (default): for taps, ``spatial``; for a passband, the one :func:`plan_view`
+      estimates faster on this machine.
 
     Parameters
     ----------
     lf : array_like (Nt, Ns, Nv, Nu, C) or (Nt, Ns, Nv, Nu), or LightField
         Linear intensities, nominally in [0, 1]; a LightField brings its weight.
-    taps : gpulf.fir.Taps
-        The FIR in gather form (:func:`gpulf.fir.design`, :meth:`Taps.keep`).
+    filter : gpulf.fir.Taps or callable ``shape -> H`` (a :class:`gpulf.design.Passband`)
+        Taps in gather form (:func:`gpulf.fir.design`, :meth:`Taps.keep`), or a passband:
+        the spatial method then designs its kernel's taps (:func:`gpulf.fir.design` at
+        ``support``) and keeps the largest ``keep``.
     view : (int, int), optional
         Output camera ``(t0, s0)``; default the centre view ``((Nt-1)//2, (Ns-1)//2)``.
     weight : array_like (Nt, Ns, Nv, Nu), optional
         Per-sample weight in [0, 1].
+    method : {"auto", "spatial", "fft"}
+    keep : float or int, optional
+        A passband's taps kept by the spatial method: a fraction in (0, 1] or a count
+        (default all).
+    support : (Kt, Ks, Kv, Ku), optional
+        A passband's kernel support (default :func:`gpulf.fir.kernel_support`).
+    engine : {"scipy", "numpy", "cupy"} or Engine, optional
+        The FFT engine of the ``fft`` method (default scipy on every core).
     backend : {"opencl", "warp", "numpy"}, optional
-        See :func:`gpulf.backends.get` (default: ``$GPULF_BACKEND``, else the first usable).
+        The spatial method's backend, see :func:`gpulf.backends.get` (default:
+        ``$GPULF_BACKEND``, else the first usable).
     device : str or int, optional
         Device name substring or index within the backend.
     clamp : bool
@@ -71,20 +105,24 @@ def render_slice(
     return_weight : bool
         Also return the weight sum ``(Nv, Nu)``, 0 where invalid.
     precision : {"single", "double"}
-        "double" needs the numpy backend.
+        "double": the numpy backend or the fft method.
+    storage : {"single", "half"}
+        The samples (and weight) as the spatial kernels read them: float32, or IEEE half
+        (half the bytes moved; each sample rounded to 11 significant bits, a relative error
+        of at most 2^-11, before the float32 sums). "half" needs a kernel backend.
+    return_info : bool
+        Also return a dict: the method run and why, and both estimates (:func:`plan_view`).
 
     Returns
     -------
     img : ndarray (Nv, Nu, C) (or (Nv, Nu) for a 4D input), float32 (float64 for "double")
     weight : ndarray (Nv, Nu), only with ``return_weight``
+    info : dict, only with ``return_info``
     """
-    be = _backends.get(backend, device)
-    job, was_4d = _base.plan_gather(
-        lf, taps, weight, be, view=view, precision=precision, clamp=clamp, min_weight=min_weight,
-        return_weight=return_weight, slice_only=True,
-    )
-    out, wout = _base.execute_gather(be, job, clamp=clamp, min_weight=min_weight, return_weight=return_weight)
-    return _finish(out[0], None if wout is None else wout[0], was_4d, return_weight)
+    r = Renderer(lf, weight, backend=backend, device=device, precision=precision, storage=storage, engine=engine,
+                 upload=False)
+    return r.render_slice(filter, view, method=method, keep=keep, support=support, clamp=clamp,
+                          min_weight=min_weight, return_weight=return_weight, return_info=return_info)
 
 
 def convolve(
@@ -98,6 +136,7 @@ def convolve(
     min_weight: float = MIN_WEIGHT,
     return_weight: bool = False,
     precision: str = "single",
+    storage: str = "single",
 ):
     """Filter a whole light field by the gather convolution: every view of
     :func:`render_slice`, computed in chunks of views (progress shown on a terminal).
@@ -112,7 +151,7 @@ def convolve(
     be = _backends.get(backend, device)
     job, was_4d = _base.plan_gather(
         lf, taps, weight, be, precision=precision, clamp=clamp, min_weight=min_weight,
-        return_weight=return_weight, slice_only=False,
+        return_weight=return_weight, slice_only=False, storage=storage,
     )
     nt, ns, nv, nu, nc = job.shape
     out, wout = _base.execute_gather(
@@ -172,45 +211,127 @@ def shift_sum(
 
 
 class Renderer:
-    """A light field held on one device for many renders: the interactive use.
+    """A light field prepared once for many renders: the interactive use.
 
-    The input is checked and prepared once and uploaded once; each :meth:`render_slice` or
-    :meth:`convolve` then moves only the taps and its output. Results equal
-    :func:`render_slice` / :func:`convolve` on the same arguments.
+    The input is checked and prepared once; the spatial method uploads it to its backend's
+    device on first use and keeps it there (each render then moves only the taps and its
+    output), the fft method keeps the spectra of every view on its engine
+    (:class:`gpulf.slice_fft.SliceFFT`: each further view costs one multiply-accumulate
+    over the views and one inverse transform per channel). Taps designed for a passband are
+    cached. Results equal :func:`render_slice` / :func:`convolve` on the same arguments.
 
     Parameters
     ----------
     lf : array_like (Nt, Ns, Nv, Nu, C) or (Nt, Ns, Nv, Nu), or LightField
     weight : array_like (Nt, Ns, Nv, Nu), optional
-    backend, device, precision : as for :func:`render_slice`.
+    backend, device, precision, storage, engine : as for :func:`render_slice`.
+    upload : bool
+        Upload the light field to the spatial backend's device now (default), or at the
+        first spatial render.
 
     Examples
     --------
     >>> r = Renderer(lf, backend="opencl")          # doctest: +SKIP
     >>> imgs = [r.render_slice(taps, (t, 4)) for t in range(9)]  # doctest: +SKIP
+    >>> exact = r.render_slice(hyperfan, (4, 4), method="fft")   # doctest: +SKIP
     """
 
     def __init__(self, lf: Any, weight: Any = None, *, backend: str | None = None,
-                 device: str | int | None = None, precision: str = "single"):
+                 device: str | int | None = None, precision: str = "single", storage: str = "single",
+                 engine: Any = None, upload: bool = True):
         self.backend = _backends.get(backend, device)
-        self._x, self._w, self._was_4d = _base.prepare_gather_input(lf, weight, self.backend, precision)
-        self._resident = self.backend.upload(self._x, self._w)
+        self._storage = _base.check_storage(storage, self.backend)
+        p = _checks.choice("precision", precision, ("single", "double"))
+        self._precision = p
+        self._x, self._w, self._was_4d = _base.prepare_input(lf, weight, np.float32 if p == "single" else np.float64)
+        self._engine = engine
+        self._resident = None
+        self._fft = None
+        self._taps: dict = {}
+        if _checks.boolean("upload", upload):
+            self._upload()
 
     @property
     def shape(self) -> tuple[int, int, int, int, int]:
         return tuple(self._x.shape)
 
+    def _upload(self):
+        if self._resident is None:
+            _base._dtype(self._precision, self.backend)
+            _base.check_index_range(self._x.shape, self._x.dtype.itemsize, self.backend)
+            self._resident = self.backend.upload(self._x, self._w, half=self._storage == "half")
+        return self._resident
+
+    def _slice_fft(self) -> _slice_fft.SliceFFT:
+        if self._fft is None:
+            self._fft = _slice_fft.SliceFFT(None, engine=self._engine, precision=self._precision,
+                                            _prepared=(self._x, self._w, self._was_4d))
+        return self._fft
+
+    def _spatial_taps(self, filt: Any, keep: Any, support: Any) -> Taps:
+        if isinstance(filt, Taps):
+            if keep is not None:
+                raise ParameterError("keep applies to a passband; keep taps with Taps.keep()")
+            return filt
+        if not callable(filt):
+            raise ParameterTypeError(
+                f"filter must be gpulf.fir.Taps or a callable shape -> H (a Passband), got {type(filt).__name__}")
+        nt, ns = self._x.shape[:2]
+        K = _kernel_support(filt, (nt, ns)) if support is None else tuple(_checks.shape("support", support, 4))
+        key = (_slice_fft._key(filt), K, keep)
+        if key not in self._taps:
+            taps = _design_taps(filt, support=K)
+            if isinstance(keep, float):
+                taps = taps.keep(fraction=keep)
+            elif keep is not None:
+                taps = taps.keep(count=keep)
+            self._taps = {key: taps}  # one design at a time: a full support's taps are large
+        return self._taps[key]
+
     def _run(self, taps: Taps, view, slice_only: bool, clamp: bool, min_weight: float, return_weight: bool):
         job = _base.plan_taps(self._x, self._w, taps, self.backend, view=view, clamp=clamp, min_weight=min_weight,
-                              return_weight=return_weight, slice_only=slice_only, resident=self._resident)
+                              return_weight=return_weight, slice_only=slice_only, resident=self._upload(),
+                              storage=self._storage)
         return _base.execute_gather(self.backend, job, clamp=clamp, min_weight=min_weight, return_weight=return_weight,
                                     desc=f"convolve ({self.backend.name})")
 
-    def render_slice(self, taps: Taps, view: tuple[int, int] | None = None, *, clamp: bool = True,
-                     min_weight: float = MIN_WEIGHT, return_weight: bool = False):
+    def plan(self, filter: Any, view: tuple[int, int] | None = None, *, keep: Any = None, support: Any = None) -> dict:
+        """Estimated seconds of one view by each method (:func:`plan_view`)."""
+        keep = _check_keep(keep)
+        taps = filter if isinstance(filter, Taps) else None
+        return plan_view(self.shape, filter, view, backend=self.backend, engine=self._slice_fft().engine, keep=keep,
+                         support=support, weighted=self._w is not None, taps=taps,
+                         spectra_resident=self._fft is not None and bool(self._fft._spectra),
+                         precision=self._precision)
+
+    def render_slice(self, filter: Any, view: tuple[int, int] | None = None, *, method: str = "auto",
+                     keep: float | int | None = None, support: Any = None, clamp: bool = True,
+                     min_weight: float = MIN_WEIGHT, return_weight: bool = False, return_info: bool = False):
         """One view, as :func:`render_slice`."""
-        out, wout = self._run(taps, view, True, clamp, min_weight, return_weight)
-        return _finish(out[0], None if wout is None else wout[0], self._was_4d, return_weight)
+        method = _checks.choice("method", method, VIEW_METHODS)
+        keep = _check_keep(keep)
+        _checks.boolean("return_info", return_info)
+        info = None
+        if method == "auto" and isinstance(filter, Taps):
+            method = "spatial"  # taps are a spatial filter: the backend's kernels run them
+        if method == "auto" or return_info:
+            info = self.plan(filter, view, keep=keep, support=support)
+            if method == "auto":
+                method = info["choice"]
+            info = {**info, "method": method}
+        if method == "fft":
+            if self._storage == "half":
+                raise ParameterError("storage='half' applies to the spatial method, not method='fft'")
+            res = self._slice_fft().render(filter if keep is None or not callable(filter) or isinstance(filter, Taps)
+                                           else self._spatial_taps(filter, keep, support), view, support=support,
+                                           clamp=clamp, min_weight=min_weight, return_weight=return_weight)
+        else:
+            out, wout = self._run(self._spatial_taps(filter, keep, support), view, True, clamp, min_weight,
+                                  return_weight)
+            res = _finish(out[0], None if wout is None else wout[0], self._was_4d, return_weight)
+        if not return_info:
+            return res
+        return (*res, info) if isinstance(res, tuple) else (res, info)
 
     def convolve(self, taps: Taps, *, clamp: bool = True, min_weight: float = MIN_WEIGHT, return_weight: bool = False):
         """Every view, as :func:`convolve`."""
@@ -219,3 +340,106 @@ class Renderer:
         out = out.reshape(nt, ns, nv, nu, nc)
         wout = None if wout is None else wout.reshape(nt, ns, nv, nu)
         return _finish(out, wout, self._was_4d, return_weight)
+
+
+def _check_keep(keep: Any) -> float | int | None:
+    if keep is None:
+        return None
+    if isinstance(keep, (float, np.floating)) and not isinstance(keep, bool):
+        return float(_checks.number("keep", keep, lo=0, lo_open=True, hi=1))
+    return int(_checks.number("keep", keep, lo=1, integer=True))
+
+
+_SPATIAL_RATES: dict = {}
+
+
+def spatial_rate(backend: _base.Backend) -> float:
+    """The backend's measured rate of tap multiply-adds per second (taps x pixels x
+    channels) on one slice, in its current kernel mode (measured once per backend, mode and
+    layout; about 0.1 s plus the first kernel build)."""
+    tiled = isinstance(backend, _base.KernelBackend) and backend.tiled
+    key = (backend.name, backend.label, tiled, getattr(backend, "tile", None), backend.rows, backend.block)
+    if key not in _SPATIAL_RATES:
+        n = 512 if backend.gpu else 96
+        rng = np.random.default_rng(3)
+        lf = rng.random((3, 3, n, n, 3), dtype=np.float32)
+        dv, du = np.meshgrid(np.arange(-4, 4), np.arange(-4, 4), indexing="ij")
+        offs = np.stack([np.zeros(dv.size, int), np.zeros(dv.size, int), dv.ravel(), du.ravel()], axis=1)
+        offs = np.concatenate([offs + [a, b, 0, 0] for a in (-1, 0, 1) for b in (-1, 0, 1)])
+        taps = Taps(offs, rng.random(len(offs)))
+        r = Renderer(lf, backend=backend)
+        r.render_slice(taps, method="spatial")
+        ts = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            r.render_slice(taps, method="spatial")
+            ts.append(time.perf_counter() - t0)
+        _SPATIAL_RATES[key] = len(taps) * n * n * 3 / sorted(ts)[1]
+    return _SPATIAL_RATES[key]
+
+
+def plan_view(shape: Any, filter: Any, view: tuple[int, int] | None = None, *, backend: Any = None,
+              engine: Any = None, keep: float | int | None = None, support: Any = None, weighted: bool = False,
+              taps: Taps | None = None, spectra_resident: bool = False, precision: str = "single") -> dict:
+    """Estimate one view's time by the spatial kernels and by the exact slice FFT.
+
+    Spatial: the taps that reach the view (counted for given taps; for a passband, ``keep``
+    of its support's samples times the fraction of the support's views on the grid) x
+    pixels x channels, over the backend's measured rate (:func:`spatial_rate`). FFT:
+    :func:`gpulf.slice_fft.slice_fft_flops` over the engine's measured rate
+    (:func:`gpulf.slice_fft.fft_rate`). Both leave out the passband's kernel design, which
+    they share.
+
+    Returns
+    -------
+    dict
+        ``{"spatial": {"seconds", "taps", "multiply_adds", "rate"} or None (no kernel
+        backend, or precision "double"), "fft": {"seconds", "flops", "rate", "resident"},
+        "choice": "spatial" | "fft", "reason": str}``.
+    """
+    nt, ns, nv, nu, nc = _shape5(shape)
+    be = _backends.get(backend)
+    if view is None:
+        view = ((nt - 1) // 2, (ns - 1) // 2)
+    t0, s0 = _checks.view_index("view", view, (nt, ns))
+    if isinstance(filter, Taps):
+        K = filter.support
+        off = filter.offsets
+        inview = int(((off[:, 0] + t0 >= 0) & (off[:, 0] + t0 < nt) & (off[:, 1] + s0 >= 0) & (off[:, 1] + s0 < ns)).sum())
+    else:
+        K = _kernel_support(filter, (nt, ns)) if support is None else tuple(_checks.shape("support", support, 4))
+        total = int(np.prod(K))
+        n = total if keep is None else (max(1, int(np.ceil(keep * total))) if isinstance(keep, float) else int(keep))
+        reach = sum(1 for a in range(K[0]) if 0 <= t0 + a - K[0] // 2 < nt) * \
+            sum(1 for b in range(K[1]) if 0 <= s0 + b - K[1] // 2 < ns)
+        inview = int(round(n * reach / (K[0] * K[1])))
+    eng = _slice_fft.get_engine(engine)
+    views = sum(1 for t in range(nt) if 0 <= t0 - t + K[0] // 2 < K[0]) * sum(1 for s in range(ns) if 0 <= s0 - s + K[1] // 2 < K[1])
+    flops = _slice_fft.slice_fft_flops((nt, ns, nv, nu, nc), K, weighted=weighted, resident=spectra_resident, views=views)
+    frate = _slice_fft.fft_rate(eng)
+    fft = {"seconds": flops / frate, "flops": flops, "rate": frate, "resident": spectra_resident}
+    spatial = None
+    if precision == "single" or np.float64 in be.dtypes:
+        mads = inview * nv * nu * nc
+        srate = spatial_rate(be)
+        spatial = {"seconds": mads / srate, "taps": inview, "multiply_adds": mads, "rate": srate,
+                   "backend": f"{be.name} ({be.label})"}
+    if spatial is not None and spatial["seconds"] < fft["seconds"]:
+        choice = "spatial"
+        reason = (f"spatial ({spatial['taps']} taps on {spatial['backend']}) estimated {spatial['seconds']:.3g} s "
+                  f"< exact fft {fft['seconds']:.3g} s")
+    else:
+        choice = "fft"
+        reason = (f"exact fft estimated {fft['seconds']:.3g} s" + (
+            f" <= spatial ({spatial['taps']} taps on {spatial['backend']}) {spatial['seconds']:.3g} s"
+            if spatial is not None else " (no single-precision kernel backend for this precision)"))
+    return {"spatial": spatial, "fft": fft, "choice": choice, "reason": reason}
+
+
+def _shape5(shape) -> tuple[int, int, int, int, int]:
+    sh = tuple(int(x) for x in shape)
+    if len(sh) == 4:
+        return (*sh, 1)
+    if len(sh) != 5:
+        raise ParameterError(f"a light field shape has 4 or 5 entries (Nt, Ns, Nv, Nu[, C]), got {shape!r}")
+    return sh

@@ -26,18 +26,32 @@ from hypothesis import strategies as st
 
 import gpulf
 from gpulf import _checks, backends, design, fir, hybrid, metrics, noise, ops, planner, reference, simulate, tune
-from gpulf.backends import base
+from gpulf.backends import base, tiles
 from gpulf.errors import ParameterError, ResourceError
 
 NAMES = sorted({b for b, _ in backends.available()}, key=["opencl", "warp", "numpy"].index)
+#: The kernel backends again with their tiled kernels (gpulf.backends.tiles), in a layout
+#: small enough that these tiny light fields span several tiles and split tap groups.
+TILED = [f"{n}-tiled" for n in NAMES if n != "numpy"]
+SMALL_TILE = tiles.TileConfig(tu=6, tv=4, q=3, r=2, hu=4, hv=3, qb=2)
 LN_SQRT2 = math.log(math.sqrt(2.0))
 HF = design.passband("hyperfan", slope1=0, slope2=1, bw=0.1)
 F32_TOL = 1e-5  # float32 paths against the float64 oracle, inputs in [0, 1]
 
 
-@pytest.fixture(params=NAMES)
+@pytest.fixture(params=NAMES + TILED)
 def be(request):
-    return backends.get(request.param)
+    name, _, mode = request.param.partition("-")
+    b = backends.get(name)
+    if not mode:
+        yield b
+        return
+    was = b.tiled, b.tile
+    b.tiled, b.tile = True, SMALL_TILE
+    try:
+        yield b
+    finally:
+        b.tiled, b.tile = was
 
 
 def rand(shape, seed=0, dtype=np.float32):
@@ -409,7 +423,7 @@ def kernel_oracle(x, taps, w=None):
     return reference.convolve_fft(np.asarray(x, np.float64), k, o, w, return_weight=True)
 
 
-def kahan_bound(x, taps, w, y, b_hat, block):
+def kahan_bound(x, taps, w, y, b_hat, c):
     """The float32 accumulation bound of gpulf.backends.base for every output sample."""
     k, o = taps.to_kernel()
     ka = np.abs(k)
@@ -418,7 +432,7 @@ def kahan_bound(x, taps, w, y, b_hat, block):
     sa = reference.convolve_fft(xa, ka, o, W, normalize=False)
     sb = reference.convolve_fft(W, ka, o, normalize=False)
     with np.errstate(divide="ignore", invalid="ignore"):
-        bound = base.accumulation_bound(sa, sb, np.where(b_hat == 0, np.inf, b_hat), y, base.accumulation_c(block))
+        bound = base.accumulation_bound(sa, sb, np.where(b_hat == 0, np.inf, b_hat), y, c)
     return bound + 1e-9 * (1 + np.abs(y))  # the float64 oracle's own error
 
 
@@ -432,7 +446,7 @@ def check_kernel(be, x, taps, w=None, min_weight=_checks.MIN_WEIGHT):
     assert (out[invalid] == 0).all()
     sure = (wref > 2 * min_weight) & (np.abs(wref) > 1e-4)
     assert not (invalid & sure).any()
-    bound = kahan_bound(x, taps, w, ref, wout, be.block)
+    bound = kahan_bound(x, taps, w, ref, wout, base.kernel_c(be))
     err = np.abs(out - ref)
     assert (err[~invalid] <= bound[~invalid]).all(), float((err - bound)[~invalid].max())
     nt, ns = x.shape[:2]
@@ -514,8 +528,9 @@ def test_kernels_constant_saturated_and_denormal(be, c):
     np.testing.assert_allclose(out[ok], c, atol=tol, rtol=0 if c < 1e-38 else 1e-5)
     clamped = ops.render_slice(x, taps, backend=be)
     assert 0 <= clamped.min() and clamped.max() <= 1
-    if c >= 1:
-        np.testing.assert_allclose(clamped[w[1, 1] > 1e-3], 1.0)
+    if c >= 1:  # docs/numerics.md: the constant to 2e-6 relative (the tiled kernels' weight
+        # comes from a prefix table, not the same sums as the channels: not always exactly 1)
+        np.testing.assert_allclose(clamped[w[1, 1] > 1e-3], 1.0, rtol=2e-6)
 
 
 @pytest.mark.parametrize("dtype", [np.uint8, np.uint16, np.float64, np.float16])

@@ -66,6 +66,7 @@ from ..errors import ParameterError, ParameterTypeError
 from ..fir import Taps
 from ..lightfield import LightField
 from ..progress import progress
+from . import tiles
 
 __all__ = [
     "Backend",
@@ -74,6 +75,7 @@ __all__ = [
     "ShiftJob",
     "plan_gather",
     "prepare_gather_input",
+    "prepare_input",
     "plan_taps",
     "plan_shift",
     "execute_gather",
@@ -81,6 +83,7 @@ __all__ = [
     "tap_ranges",
     "accumulation_bound",
     "accumulation_c",
+    "kernel_c",
     "ACCUMULATION_C",
     "INT32_MAX",
 ]
@@ -135,6 +138,9 @@ class GatherJob:
     #: Device copies of ``x`` and ``w`` from :meth:`Backend.upload`, reused instead of a new
     #: upload (a :class:`gpulf.ops.Renderer` keeps them between renders); None: upload now.
     resident: Any = None
+    #: Samples and weights on the device as IEEE half (``"half"``: half the bytes moved, a
+    #: relative rounding of 2^-11 per sample) or float32 (``"single"``).
+    storage: str = "single"
 
     @property
     def shape(self) -> tuple[int, int, int, int, int]:
@@ -225,8 +231,9 @@ class Backend(ABC):
         package is not installed.
         """
 
-    def upload(self, x: np.ndarray, w: np.ndarray | None) -> Any:
-        """Device copies of prepared samples and weights, for :attr:`GatherJob.resident`.
+    def upload(self, x: np.ndarray, w: np.ndarray | None, half: bool = False) -> Any:
+        """Device copies of prepared samples and weights, for :attr:`GatherJob.resident`
+        (as IEEE half with ``half``, :attr:`GatherJob.storage`).
 
         The default (host backends) keeps nothing: the arrays are the device memory.
         """
@@ -247,8 +254,31 @@ class Backend(ABC):
 class KernelBackend(Backend):
     """A backend that runs compiled kernels returning raw sums (OpenCL, Warp).
 
-    Implements :meth:`shift_sum` by :meth:`shift_sums` and the shared normalisation.
+    Implements :meth:`shift_sum` by :meth:`shift_sums` and the shared normalisation. Its
+    gathers run either the gather kernels (:meth:`gather`: raw sums, normalised on the host)
+    or the tiled kernels (:meth:`gather_tiled`, :mod:`gpulf.backends.tiles`: finished
+    pixels), by :attr:`tiled`.
     """
+
+    #: Default tile layouts ``(CPU device, GPU device)``.
+    tiles: ClassVar[tuple[tiles.TileConfig, tiles.TileConfig]] = (tiles.TileConfig(), tiles.TileConfig())
+
+    def __init__(self, device: Any, label: str, gpu: bool = False):
+        super().__init__(device, label, gpu)
+        #: Gathers by the tiled kernels (True on GPUs) or by the gather kernels.
+        self.tiled = gpu
+        #: The tiled kernels' layout (:class:`~gpulf.backends.tiles.TileConfig`).
+        self.tile = self.tiles[1] if gpu else self.tiles[0]
+
+    @abstractmethod
+    def tiled_limits(self) -> tuple[int, int]:
+        """``(local memory bytes, most work-items)`` of one work-group on the device."""
+
+    @abstractmethod
+    def gather_tiled(self, job: GatherJob, plan: tiles.TiledPlan, *, clamp: bool, min_weight: float,
+                     return_weight: bool, half: bool) -> Iterator[tuple[np.ndarray, np.ndarray | None]]:
+        """Finished (normalised) pixels per chunk by the tiled kernel: yields ``(out (V,
+        Nv, Nu, C), weight (V, Nv, Nu) or None)`` for each ``job.chunks`` entry."""
 
     @abstractmethod
     def shift_sums(self, job: ShiftJob) -> tuple[np.ndarray, np.ndarray]:
@@ -312,6 +342,14 @@ def check_index_range(shape: Sequence[int], itemsize: int, backend: Backend, hal
             )
 
 
+def check_storage(storage: Any, backend: Backend) -> str:
+    """``storage`` is "single" or "half"; half needs a kernel backend (its tiled kernels)."""
+    st = _checks.choice("storage", storage, ("single", "half"))
+    if st == "half" and not isinstance(backend, KernelBackend):
+        raise ParameterError(f"storage='half' needs a kernel backend (opencl or warp), not {backend.name!r}")
+    return st
+
+
 def _check_taps(taps: Any) -> Taps:
     if not isinstance(taps, Taps):
         raise ParameterTypeError(
@@ -345,6 +383,15 @@ def prepare_gather_input(lf: Any, weight: Any, backend: Backend, precision: str 
     non-finite samples set to 0 with weight 0 (:func:`gpulf.reference.prepare`).
     """
     dtype = _dtype(precision, backend)
+    x, w, was_4d = prepare_input(lf, weight, dtype)
+    check_index_range(x.shape, np.dtype(dtype).itemsize, backend)
+    return x, w, was_4d
+
+
+def prepare_input(lf: Any, weight: Any, dtype: type):
+    """A light field (array or :class:`LightField`) and weight, checked and prepared for any
+    method: ``(x, w, was_4d)``, C-contiguous in ``dtype``, non-finite samples set to 0 with
+    weight 0 (:func:`gpulf.reference.prepare`)."""
     lf, weight = _unpack(lf, weight)
     arr, was_4d = _checks.lightfield(lf)
     nt, ns, nv, nu, _ = arr.shape
@@ -352,7 +399,6 @@ def prepare_gather_input(lf: Any, weight: Any, backend: Backend, precision: str 
         wshape = np.shape(weight)
         if tuple(wshape) != (nt, ns, nv, nu):
             raise ParameterError(f"weight must have shape (Nt, Ns, Nv, Nu) = {(nt, ns, nv, nu)}, got {tuple(wshape)}")
-    check_index_range(arr.shape, np.dtype(dtype).itemsize, backend)
     x, w, _ = reference.prepare(arr, weight, dtype=dtype)
     x = np.ascontiguousarray(x)
     if w is not None:
@@ -372,6 +418,7 @@ def plan_taps(
     return_weight: bool = False,
     slice_only: bool,
     resident: Any = None,
+    storage: str = "single",
 ) -> GatherJob:
     """Plan a gather over prepared input (:func:`prepare_gather_input`): one view
     (``slice_only``) or all of them.
@@ -382,6 +429,7 @@ def plan_taps(
     """
     taps = _check_taps(taps)
     _check_gather_options(clamp, min_weight, return_weight)
+    storage = check_storage(storage, backend)
     nt, ns, nv, nu, nc = x.shape
     if slice_only:
         if view is None:
@@ -402,7 +450,7 @@ def plan_taps(
         chunks = ((lo, lo + 1),)
     else:
         chunks = view_chunks(0, nt * ns, nv * nu, max(1, len(weights)) * (nc + 1), gpu=backend.gpu, channels=nc)
-    return GatherJob(x, w, offsets, weights, chunks, resident)
+    return GatherJob(x, w, offsets, weights, chunks, resident, storage)
 
 
 def plan_gather(
@@ -417,6 +465,7 @@ def plan_gather(
     min_weight: float = _checks.MIN_WEIGHT,
     return_weight: bool = False,
     slice_only: bool,
+    storage: str = "single",
 ) -> tuple[GatherJob, bool]:
     """Check everything and plan a gather (:func:`prepare_gather_input` + :func:`plan_taps`).
 
@@ -426,7 +475,7 @@ def plan_gather(
     _check_gather_options(clamp, min_weight, return_weight)
     x, w, was_4d = prepare_gather_input(lf, weight, backend, precision)
     job = plan_taps(x, w, taps, backend, view=view, clamp=clamp, min_weight=min_weight,
-                    return_weight=return_weight, slice_only=slice_only)
+                    return_weight=return_weight, slice_only=slice_only, storage=storage)
     return job, was_4d
 
 
@@ -498,15 +547,50 @@ def execute_gather(
     wout = np.zeros((hi - lo, nv, nu), dtype=job.x.dtype) if return_weight else None
     if job.ntaps == 0:
         return out, wout  # no tap lands anywhere: every sample is invalid
-    results = backend.gather(job)
+    if uses_tiled(backend, job):
+        tp = tiled_plan(backend, job)
+        results = backend.gather_tiled(job, tp, clamp=clamp, min_weight=min_weight, return_weight=return_weight,
+                                       half=job.storage == "half")
+    else:
+        results = (normalise(acc, wacc, clamp, min_weight) for acc, wacc in backend.gather(job))
     if len(job.chunks) > 1:
         results = progress(results, total=len(job.chunks), desc=desc or "views", unit="chunk")
-    for (a, b), (acc, wacc) in zip(job.chunks, results):
-        o, wo = normalise(acc, wacc, clamp, min_weight)
+    for (a, b), (o, wo) in zip(job.chunks, results):
         out[a - lo : b - lo] = o
         if wout is not None:
             wout[a - lo : b - lo] = wo
     return out, wout
+
+
+def uses_tiled(backend: Backend, job: GatherJob) -> bool:
+    """Whether a gather runs on the tiled kernels (half storage always does)."""
+    return isinstance(backend, KernelBackend) and (backend.tiled or job.storage == "half")
+
+
+def tiled_plan(backend: KernelBackend, job: GatherJob) -> tiles.TiledPlan:
+    """The tiled layout of a gather job: the backend's tile, one view per work-group for a
+    slice, prefix-table weights when there is no weight map and one view per work-group."""
+    nt, ns, nv, nu, nc = job.shape
+    cfg = backend.tile
+    if job.chunks[-1][1] - job.chunks[0][0] == 1 and cfg.vb != 1:
+        cfg = cfg.with_(vb=1)
+    host_weight = job.w is None and cfg.vb == 1
+    local, threads = backend.tiled_limits()
+    tiles.check_fits(cfg, nc + (0 if host_weight else 1), local)
+    if cfg.threads > threads:
+        raise ParameterError(f"tile layout {cfg} needs {cfg.threads} work-items per work-group; "
+                             f"{backend.label} allows {threads}")
+    return tiles.plan(job.offsets, job.weights, job.chunks, (nt, ns), cfg, host_weight)
+
+
+def kernel_c(backend: Backend) -> float:
+    """The bound's constant ``c`` for the gathers ``backend`` runs now: the tiled kernels'
+    (:func:`gpulf.backends.tiles.accumulation_c` of its tile's quads per block), the gather
+    kernels' (:func:`accumulation_c` of its block), or :data:`ACCUMULATION_C` for the NumPy
+    backend's float64 sums."""
+    if isinstance(backend, KernelBackend):
+        return tiles.accumulation_c(backend.tile.qb) if backend.tiled else accumulation_c(backend.block)
+    return ACCUMULATION_C
 
 
 def accumulation_c(block: int = 1) -> float:

@@ -20,6 +20,7 @@ import numpy as np
 
 from ..errors import BackendError, ParameterError, ResourceError, missing_extra
 from . import kernel_dir
+from . import tiles
 from .base import GatherJob, KernelBackend, ShiftJob, tap_ranges
 
 __all__ = ["LANES", "OpenCLBackend", "program"]
@@ -57,7 +58,7 @@ def _source(name: str) -> str:
     return (folder / "compensated.cl").read_text() + "\n" + (folder / name).read_text()
 
 
-def program(context: Any, filename: str, defines: dict[str, int]) -> tuple[Any, dict[str, Any]]:
+def program(context: Any, filename: str, defines: dict[str, int], extra: tuple[str, ...] = ()) -> tuple[Any, dict[str, Any]]:
     """The built program of ``kernels/<filename>`` for a context, from the cache if built.
 
     Returns the program and a dict of its kernels by name (created once: retrieving a
@@ -65,7 +66,7 @@ def program(context: Any, filename: str, defines: dict[str, int]) -> tuple[Any, 
     """
     _require()
     source = _source(filename)
-    options = ("-cl-std=CL1.2", *(f"-D{k}={int(v)}" for k, v in sorted(defines.items())))
+    options = ("-cl-std=CL1.2", *extra, *(f"-D{k}={int(v)}" for k, v in sorted(defines.items())))
     key = (context, source, options)
     with _LOCK:
         if key not in _PROGRAMS:
@@ -166,7 +167,9 @@ class OpenCLBackend(KernelBackend):
         except cl.Error as exc:
             raise BackendError(f"OpenCL kernel launch on {self.label} failed: {exc}") from None
 
-    def upload(self, x: np.ndarray, w: np.ndarray | None) -> tuple[Any, Any]:
+    def upload(self, x: np.ndarray, w: np.ndarray | None, half: bool = False) -> tuple[Any, Any]:
+        if half:
+            x, w = (None if a is None else np.ascontiguousarray(a, dtype=np.float16) for a in (x, w))
         return self._input(x), self._input(w)
 
     # --- operations ---------------------------------------------------------------------
@@ -204,6 +207,51 @@ class OpenCLBackend(KernelBackend):
             host = np.empty((hi - lo, nv, nu, nc + 1), dtype=np.float32)
             cl.enqueue_copy(self.queue, host, sums)
             yield host[..., :nc], host[..., nc]
+
+    def tiled_limits(self) -> tuple[int, int]:
+        return int(self.cl_device.local_mem_size), int(self.cl_device.max_work_group_size)
+
+    def gather_tiled(self, job: GatherJob, tp: tiles.TiledPlan, *, clamp: bool, min_weight: float,
+                     return_weight: bool, half: bool) -> Iterator[tuple[np.ndarray, np.ndarray | None]]:
+        nt, ns, nv, nu, nc = job.shape
+        cfg = tp.config
+        defines = {"NC": nc, "HAS_WEIGHT": job.w is not None, "HOST_WEIGHT": tp.host_weight, "HALF": half,
+                   "CLAMP": clamp, "TU": cfg.tu, "TV": cfg.tv, "Q": cfg.q, "R": cfg.r, "HU": cfg.hu, "HV": cfg.hv,
+                   "RP": cfg.pitch, "QB": cfg.qb, "VB": cfg.vb}
+        _, kernels = program(self.context, "tiled.cl", defines, ("-cl-fp32-correctly-rounded-divide-sqrt",))
+        kernel = kernels["convolve_tiled"]
+        x_buf, w_buf = job.resident or self.upload(job.x, job.w, half=half)
+        mf = cl.mem_flags
+
+        def const(a: np.ndarray) -> Any:
+            return cl.Buffer(self.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(a))
+
+        p = tp.pack
+        bufs = [const(p.groups.reshape(-1, 4)), const(p.rows), const(p.starts), np.int32(len(p.rows)),
+                const(p.quads), const(p.weights)]
+        table = const(tp.tables)
+        gu, gv = tiles.launch_grid(nv, nu, cfg)
+        for (sets, boxes, toffs, slots), (lo, hi) in zip(tp.chunks, job.chunks):
+            z = len(sets)
+            out = self._output(z * cfg.vb * nv * nu * nc * 4)
+            wout = self._output(z * cfg.vb * nv * nu * 4)
+            args = [x_buf, w_buf, *bufs, const(sets), np.int32(nt), np.int32(ns), np.int32(nv), np.int32(nu),
+                    table, const(boxes), const(toffs), np.float32(min_weight), out, wout]
+            try:
+                kernel.set_args(*args)
+                cl.enqueue_nd_range_kernel(self.queue, kernel, (gu * cfg.threads, gv, z), (cfg.threads, 1, 1))
+            except cl.Error as exc:
+                raise BackendError(f"OpenCL tiled kernel launch on {self.label} failed: {exc}") from None
+            host = np.empty((z * cfg.vb, nv, nu, nc), dtype=np.float32)
+            cl.enqueue_copy(self.queue, host, out)
+            hw = None
+            if return_weight:
+                hw = np.empty((z * cfg.vb, nv, nu), dtype=np.float32)
+                cl.enqueue_copy(self.queue, hw, wout)
+            if len(slots) != len(host) or np.any(slots != np.arange(len(slots))):
+                host = host[slots]
+                hw = None if hw is None else hw[slots]
+            yield host, hw
 
     def shift_sums(self, job: ShiftJob) -> tuple[np.ndarray, np.ndarray]:
         nt, ns, nv, nu, nc = job.x.shape

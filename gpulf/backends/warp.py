@@ -19,12 +19,15 @@ that a library call prints nothing on stdout.
 from __future__ import annotations
 
 import functools
+import threading
 from collections.abc import Iterator
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from ..errors import BackendError, missing_extra
+from . import tiles
 from .base import INT32_MAX, GatherJob, KernelBackend, ShiftJob
 
 __all__ = ["WarpBackend"]
@@ -35,6 +38,11 @@ except ImportError:  # reported when the backend is asked for
     wp = None
 
 _OPTIONS = {"fuse_fp": False, "enable_backward": False}
+#: The tiled kernel's plain partial sums are meant to be fused multiply-adds; its Kahan steps
+#: add and subtract partial sums (no products), which contraction cannot change.
+_TILED_OPTIONS = {"fuse_fp": True, "enable_backward": False, "max_unroll": 64}
+#: CPU tiled launches run one logical thread per work-item as cooperative fibers.
+_CPU_BLOCKS = threading.Lock()
 
 
 def _require() -> None:
@@ -111,6 +119,174 @@ def _gather_kernel(nc: int, rows: int, taps_per_block: int) -> Any:
                 out[k, v0 + j, u] = s[j]
 
     return convolve_views
+
+
+@functools.lru_cache(maxsize=None)
+def _tiled_kernel(nc: int, has_weight: bool, host_weight: bool, half: bool, clamp: bool, cfg: tiles.TileConfig) -> Any:
+    """The tiled gather (the algorithm of ``kernels/tiled.cl``, :mod:`gpulf.backends.tiles`)
+    for one layout. The source tile is staged by ``tile_load`` from a copy of the light
+    field with a zero margin above and left of each view (``tile_load`` reads zeros past a
+    view's far edges itself); the work-item ``lane`` owns rows ``ty R ..`` and columns
+    ``tx Q ..`` of the tile."""
+    np_ = nc + (0 if host_weight and not has_weight else 1)
+    vb, r_, q_ = cfg.vb, cfg.r, cfg.q
+    acc = wp.types.matrix(shape=(vb * r_ * q_, np_), dtype=wp.float32)
+    win_t = wp.types.vector(length=q_ + tiles.QUAD - 1, dtype=wp.float32)
+    store = wp.float16 if half else wp.float32
+    rows_, ntu, tv, tu, qb = cfg.rows, cfg.tu // cfg.q, cfg.tv, cfg.tu, cfg.qb
+    # staged columns, padded so that a warp's first window load hits distinct banks (the
+    # tile interleaves the channels: a work-item's columns are q nc floats apart)
+    ws = tiles.row_pitch(cfg.tu + cfg.hu, ntu, cfg.q * nc, cfg.r * nc)
+
+    def convolve_tiled(
+        x: Any,  # (Nt*Ns, M + Nv, M + Nu, C) of `store`: zero margin M above and left
+        wmap: Any,  # (Nt*Ns, M + Nv, M + Nu, 1) of `store`, if has_weight
+        margin: int,
+        groups: wp.array(dtype=wp.vec4i),
+        starts: wp.array2d(dtype=wp.int32),
+        quads: wp.array(dtype=wp.int32),
+        qw: wp.array(dtype=wp.vec4),
+        sets: wp.array(dtype=wp.vec2i),
+        nt: int,
+        ns: int,
+        nv: int,
+        nu: int,
+        btab: wp.array(dtype=wp.float32),
+        bboxes: wp.array(dtype=wp.vec4i),
+        boffs: wp.array(dtype=wp.int32),
+        min_weight: float,
+        out: wp.array4d(dtype=wp.float32),  # (Z vb, Nv, Nu, C)
+        wout: wp.array3d(dtype=wp.float32),  # (Z vb, Nv, Nu)
+    ):
+        bu, bv, z, lane = wp.tid()
+        tx = lane % wp.static(ntu)
+        ty = lane // wp.static(ntu)
+        u_t = bu * wp.static(tu)
+        v_t = bv * wp.static(tv)
+        first = sets[z]
+        s = acc()
+        c = acc()
+        p = acc()
+        in_block = int(0)
+        for g in range(groups.shape[0]):
+            gi = groups[g]
+            tt = first[0] + gi[0]
+            ss = first[1] + gi[1]
+            if tt >= 0 and tt < nt and ss >= 0 and ss < ns:  # the same for the whole block
+                src = tt * ns + ss
+                xt = wp.tile_load(x, shape=(1, rows_, ws, nc), offset=(src, margin + v_t + gi[2], margin + u_t + gi[3], 0),
+                                  storage="shared")
+                if wp.static(has_weight):
+                    wt = wp.tile_load(wmap, shape=(1, rows_, ws, 1),
+                                      offset=(src, margin + v_t + gi[2], margin + u_t + gi[3], 0), storage="shared")
+                for j in range(wp.static(vb)):
+                    for qi in range(starts[g, j], starts[g, j + 1]):
+                        qo = quads[qi]
+                        w = qw[qi]
+                        row0 = ty * wp.static(r_) + (qo >> 16)
+                        col0 = tx * wp.static(q_) + (qo & 0xFFFF)
+                        for r in range(wp.static(r_)):
+                            if wp.static(has_weight):
+                                wv = win_t()
+                                for k in range(wp.static(q_ + 3)):
+                                    wv[k] = float(wp.tile_extract(wt, 0, row0 + r, col0 + k, 0))
+                            for ch in range(wp.static(np_)):
+                                win = win_t()
+                                for k in range(wp.static(q_ + 3)):
+                                    if wp.static(ch < nc):
+                                        win[k] = float(wp.tile_extract(xt, 0, row0 + r, col0 + k, ch))
+                                        if wp.static(has_weight):
+                                            win[k] = win[k] * wv[k]
+                                    elif wp.static(has_weight):
+                                        win[k] = wv[k]
+                                    else:  # the indicator: 1 inside the image
+                                        vv = v_t + gi[2] + row0 + r
+                                        uu = u_t + gi[3] + col0 + k
+                                        win[k] = wp.where(vv >= 0 and vv < nv and uu >= 0 and uu < nu, 1.0, 0.0)
+                                for q in range(wp.static(q_)):
+                                    p[wp.static((j * r_ + r) * q_ + q), ch] = (
+                                        p[wp.static((j * r_ + r) * q_ + q), ch] + w[0] * win[q] + w[1] * win[q + 1]
+                                        + w[2] * win[q + 2] + w[3] * win[q + 3])
+                        in_block += 1
+                        if in_block == wp.static(qb):  # uniform: every work-item counts the same quads
+                            in_block = 0
+                            y = p - c
+                            tot = s + y
+                            c = (tot - s) - y
+                            s = tot
+                            p = acc()
+        y = p - c
+        tot = s + y
+        c = (tot - s) - y
+        s = tot
+        for j in range(wp.static(vb)):
+            slot = z * wp.static(vb) + j
+            if first[1] + j < ns:
+                for r in range(wp.static(r_)):
+                    v = v_t + ty * wp.static(r_) + r
+                    for q in range(wp.static(q_)):
+                        u = u_t + tx * wp.static(q_) + q
+                        if v < nv and u < nu:
+                            b = float(0.0)
+                            if wp.static(np_ > nc):
+                                b = s[wp.static((j * r_ + r) * q_ + q), nc]
+                            else:
+                                box = bboxes[z]
+                                a0 = wp.clamp(-v - box[0], 0, box[2])
+                                a1 = wp.clamp(nv - v - box[0], 0, box[2])
+                                b0 = wp.clamp(-u - box[1], 0, box[3])
+                                b1 = wp.clamp(nu - u - box[1], 0, box[3])
+                                tw = box[3] + 1
+                                o = boffs[z]
+                                if a1 > a0 and b1 > b0:
+                                    b = (btab[o + a1 * tw + b1] - btab[o + a0 * tw + b1]) - (
+                                        btab[o + a1 * tw + b0] - btab[o + a0 * tw + b0])
+                            valid = b > min_weight
+                            for ch in range(wp.static(nc)):
+                                yv = float(0.0)
+                                if valid:
+                                    yv = s[wp.static((j * r_ + r) * q_ + q), ch] / b
+                                if wp.static(clamp):
+                                    yv = wp.clamp(yv, 0.0, 1.0)
+                                out[slot, v, u, ch] = yv
+                            if not valid:
+                                b = 0.0
+                            if wp.static(clamp):
+                                b = wp.clamp(b, 0.0, 1.0)
+                            wout[slot, v, u] = b
+
+    # the storage type is a parameter of this factory: give the annotations as objects
+    convolve_tiled.__annotations__.update(x=wp.array4d(dtype=store), wmap=wp.array4d(dtype=store))
+    return wp.kernel(enable_backward=False, module="unique", module_options=_TILED_OPTIONS)(convolve_tiled)
+
+
+@functools.lru_cache(maxsize=None)
+def _pad_kernel(half: bool) -> Any:
+    """Copy views into an array with a zero margin above and left of each view."""
+    store = wp.array4d(dtype=wp.float16 if half else wp.float32)
+
+    def pad(src, margin: int, dst):
+        i, v, u = wp.tid()
+        for ch in range(src.shape[3]):
+            dst[i, v + margin, u + margin, ch] = src[i, v, u, ch]
+
+    # annotations as objects: the storage type is a parameter of this factory
+    pad.__annotations__ = {"src": store, "margin": int, "dst": store}
+    return wp.kernel(enable_backward=False, module="unique", module_options=_OPTIONS)(pad)
+
+
+@dataclass
+class _Resident:
+    """A light field on a Warp device: ``x`` (views, Nv, Nu, C) and ``w`` (or a dummy), as
+    plain arrays or as views into copies with a zero margin (:attr:`margin`), which the
+    tiled kernel stages from."""
+
+    x: Any
+    w: Any
+    has_w: int
+    half: bool
+    margin: int = 0
+    padded: tuple = field(default=())
 
 
 if wp is not None:
@@ -220,16 +396,28 @@ class WarpBackend(KernelBackend):
         """A device array of a host array (the host memory itself on the CPU device)."""
         return wp.array(a, dtype=dtype, device=self.device, copy=self.device != "cpu")
 
-    def upload(self, x: np.ndarray, w: np.ndarray | None) -> tuple[Any, Any, int]:
+    def upload(self, x: np.ndarray, w: np.ndarray | None, half: bool = False) -> _Resident:
         nt, ns, nv, nu, nc = x.shape
-        xa = self._array(x.reshape(nt * ns, nv, nu, nc), wp.float32)
+        dtype = wp.float16 if half else wp.float32
+        host = np.float16 if half else np.float32
+        xa = self._array(np.ascontiguousarray(x.reshape(nt * ns, nv, nu, nc), dtype=host), dtype)
         if w is None:
-            return xa, wp.zeros((1, 1, 1), dtype=wp.float32, device=self.device), 0
-        return xa, self._array(w.reshape(nt * ns, nv, nu), wp.float32), 1
+            return _Resident(xa, wp.zeros((1, 1, 1), dtype=dtype, device=self.device), 0, half)
+        return _Resident(xa, self._array(np.ascontiguousarray(w.reshape(nt * ns, nv, nu), dtype=host), dtype), 1, half)
 
-    def _launch(self, kernel: Any, dim: tuple[int, ...], inputs: list) -> None:
+    def _launch(self, kernel: Any, dim: tuple[int, ...], inputs: list, block_dim: int | None = None) -> None:
         try:
-            wp.launch(kernel, dim=dim, inputs=inputs, device=self.device)
+            if block_dim is None:
+                wp.launch(kernel, dim=dim, inputs=inputs, device=self.device)
+            elif self.device == "cpu":  # the block's work-items as cooperative fibers
+                with _CPU_BLOCKS:
+                    was, wp.config.enable_cpu_blocks = wp.config.enable_cpu_blocks, True
+                    try:
+                        wp.launch(kernel, dim=dim, inputs=inputs, device=self.device, block_dim=block_dim)
+                    finally:
+                        wp.config.enable_cpu_blocks = was
+            else:
+                wp.launch(kernel, dim=dim, inputs=inputs, device=self.device, block_dim=block_dim)
         except Exception as exc:
             raise BackendError(f"Warp kernel launch on {self.label} failed: {exc}") from None
 
@@ -237,22 +425,82 @@ class WarpBackend(KernelBackend):
         nt, ns, nv, nu, nc = job.shape
         rows = self.rows
         kernel, vec = _gather_kernel(nc, rows, self.block), _sums_type(nc)
-        xa, wa, has_w = job.resident or self.upload(job.x, job.w)
+        res = job.resident or self.upload(job.x, job.w)
         off = self._array(job.offsets, wp.vec4i)
         wt = self._array(job.weights, wp.float32)
         for lo, hi in job.chunks:
             out = wp.empty((hi - lo, nv, nu), dtype=vec, device=self.device)
-            self._launch(kernel, (hi - lo, -(-nv // rows), nu), [xa, wa, has_w, off, wt, nt, ns, lo, out])
+            self._launch(kernel, (hi - lo, -(-nv // rows), nu), [res.x, res.w, res.has_w, off, wt, nt, ns, lo, out])
             host = out.numpy()
             yield host[..., :nc], host[..., nc]
+
+    #: Shared memory the tiled kernel may stage per block (Warp's default dynamic limit).
+    tiled_local_bytes = 48 * 1024
+    #: Smallest zero margin given to the tiled kernel's copy of the light field.
+    tiled_margin = 32
+
+    def tiled_limits(self) -> tuple[int, int]:
+        return self.tiled_local_bytes, 1024
+
+    def _padded(self, res: _Resident, need: int) -> tuple[Any, Any]:
+        """The resident light field (and weight) with a zero margin of at least ``need``
+        rows and columns above and left of each view, made once on the device; the plain
+        arrays become views into it."""
+        if res.padded and res.margin >= need:
+            return res.padded
+        m = max(need, self.tiled_margin)
+        m = -(-m // 16) * 16
+        pad = _pad_kernel(res.half)
+        dtype = wp.float16 if res.half else wp.float32
+        n, nv, nu, nc = res.x.shape
+        xp = wp.zeros((n, nv + m, nu + m, nc), dtype=dtype, device=self.device)
+        self._launch(pad, (n, nv, nu), [res.x, m, xp])
+        if res.has_w:
+            w4 = res.padded[1][:, res.margin:, res.margin:, :] if res.padded else res.w.reshape((n, nv, nu, 1))
+            wpd = wp.zeros((n, nv + m, nu + m, 1), dtype=dtype, device=self.device)
+            self._launch(pad, (n, nv, nu), [w4, m, wpd])
+            res.w = wpd[:, m:, m:, 0]
+        else:
+            wpd = wp.zeros((1, 1, 1, 1), dtype=dtype, device=self.device)
+        res.x = xp[:, m:, m:, :]
+        res.margin, res.padded = m, (xp, wpd)
+        return res.padded
+
+    def gather_tiled(self, job: GatherJob, plan: tiles.TiledPlan, *, clamp: bool, min_weight: float,
+                     return_weight: bool, half: bool) -> Iterator[tuple[np.ndarray, np.ndarray | None]]:
+        nt, ns, nv, nu, nc = job.shape
+        cfg = plan.config
+        res = job.resident or self.upload(job.x, job.w, half=half)
+        p = plan.pack
+        need = max(0, -int(p.groups[:, 2].min()), -int(p.groups[:, 3].min()))
+        xp, wpd = self._padded(res, need)
+        kernel = _tiled_kernel(nc, job.w is not None, plan.host_weight, half, clamp, cfg)
+        small = [self._array(p.groups, wp.vec4i), self._array(p.starts, wp.int32), self._array(p.quads, wp.int32),
+                 self._array(p.weights, wp.vec4)]
+        table = self._array(plan.tables, wp.float32)
+        gu, gv = tiles.launch_grid(nv, nu, cfg)
+        for sets, boxes, toffs, slots in plan.chunks:
+            zc = len(sets)
+            out = wp.empty((zc * cfg.vb, nv, nu, nc), dtype=wp.float32, device=self.device)
+            wout = wp.empty((zc * cfg.vb, nv, nu), dtype=wp.float32, device=self.device)
+            self._launch(kernel, (gu, gv, zc, cfg.threads), [
+                xp, wpd, res.margin, *small, self._array(sets, wp.vec2i), nt, ns, nv, nu, table,
+                self._array(boxes, wp.vec4i), self._array(toffs, wp.int32), float(min_weight), out, wout,
+            ], block_dim=cfg.threads)
+            host = out.numpy()
+            hw = wout.numpy() if return_weight else None
+            if len(slots) != len(host) or np.any(slots != np.arange(len(slots))):
+                host = host[slots]
+                hw = None if hw is None else hw[slots]
+            yield host, hw
 
     def shift_sums(self, job: ShiftJob) -> tuple[np.ndarray, np.ndarray]:
         nt, ns, nv, nu, nc = job.x.shape
         kernel, vec = _shift_kernel(nc), _sums_type(nc)
-        xa, wa, has_w = self.upload(job.x, job.w)
+        res = self.upload(job.x, job.w)
         small = [self._array(a, t) for a, t in ((job.row0, wp.int32), (job.rowf, wp.float32),
                                                 (job.col0, wp.int32), (job.colf, wp.float32))]
         out = wp.empty((nv, nu), dtype=vec, device=self.device)
-        self._launch(kernel, (nv, nu), [xa, wa, has_w, *small, nt, ns, int(job.extrapolate == "nearest"), out])
+        self._launch(kernel, (nv, nu), [res.x, res.w, res.has_w, *small, nt, ns, int(job.extrapolate == "nearest"), out])
         host = out.numpy()
         return host[..., :nc], host[..., nc]

@@ -1,0 +1,208 @@
+/* Tiled gather convolution: one work-group per TV x TU tile of output pixels of VB output
+ * views, every source view staged once in local memory (gpulf render_slice and convolve on
+ * GPUs; the layout is packed by gpulf.backends.tiles, whose docstring is the reference).
+ *
+ *   out[k, v, u, c] = A_c / B,   A_c = sum_i w_i W[p_i] x[p_i, c],   B = sum_i w_i W[p_i]
+ *
+ * with p_i = (t0 + dt_i, s0 + ds_i, v + dv_i, u + du_i) over in-bounds samples (zero
+ * padding); out = 0 and weight 0 where B <= min_weight; both clipped to [0, 1] with CLAMP.
+ * The output is normalised here: the host reads finished pixels.
+ *
+ * Parallel structure. Taps come grouped by source view (groups, with a box origin dv0, du0)
+ * and cut into quads (four taps at columns du .. du + 3 of one row dv). For each group the
+ * work-group stages rows v_t + dv0 .. (its `rows`) and columns u_t + du0 .. + TU + HU of
+ * the source view, every channel in its own float plane (zeros outside the image), then
+ * each work-item, owning R rows x Q adjacent columns, loads Q + 3 staged samples of a row
+ * into registers per quad and channel and applies the quad's four weights: 4 Q
+ * multiply-adds per Q + 3 local loads. Q is odd, so a warp's work-items read distinct
+ * banks; the row pitch RP is chosen by the host for the same reason.
+ *
+ * Weights: with HAS_WEIGHT the weight map W is staged as one more plane and the channels
+ * are staged as W x; B is then that plane's sum. Without a weight map and with HOST_WEIGHT,
+ * B comes from the prefix table `btab` of the per-offset weight sums (one output view,
+ * VB = 1); otherwise an indicator plane (1 inside the image) is staged and summed.
+ *
+ * Accumulation: QB quads are summed in plain float32 (fused multiply-adds; a zero weight
+ * adds an exact zero), each block's partial added to the running sums with Kahan
+ * compensation: the bound of gpulf.backends.base with blocks of 4 QB taps. The table
+ * weight is within 7 u S_B (gpulf.backends.tiles).
+ *
+ * Compile-time: NC (channels), HAS_WEIGHT, HOST_WEIGHT, HALF (x and W stored as IEEE half,
+ * read by vload_half), CLAMP, TU, TV, Q, R, HU, HV, RP, QB, VB.
+ * Linear indices are `long`: a light field may hold more than 2^31 samples.
+ */
+#ifndef HALF
+#define HALF 0
+#endif
+#if HALF
+#define STORE_T half
+#define LOAD(p, i) vload_half((i), (p))
+#else
+#define STORE_T float
+#define LOAD(p, i) ((p)[(i)])
+#endif
+#if HAS_WEIGHT || !HOST_WEIGHT
+#define NP (NC + 1) /* staged planes: the channels and the weight (or indicator) */
+#else
+#define NP NC
+#endif
+#define NTU (TU / Q)
+#define NTH (NTU * (TV / R))
+#define ROWS (TV + HV)
+#define WS (TU + HU)       /* staged columns */
+#define PLANE (ROWS * RP)  /* floats per staged plane */
+#define WIN (Q + 3)        /* a quad's register window */
+
+__kernel __attribute__((reqd_work_group_size(NTH, 1, 1))) void convolve_tiled(
+    __global const STORE_T *restrict x,    /* (Nt, Ns, Nv, Nu, NC) */
+    __global const STORE_T *restrict wmap, /* (Nt, Ns, Nv, Nu), if HAS_WEIGHT */
+    __global const int4 *restrict groups,  /* (G): dt, ds_rel, dv0, du0 */
+    __global const int *restrict grows,    /* (G): staged rows */
+    __global const int *restrict starts,   /* (G, VB + 1): quad ranges per output view */
+    const int ngroups,
+    __global const int *restrict quads,    /* (Nq): dv_rel << 16 | du_rel */
+    __global const float4 *restrict qw,    /* (Nq): weights of du_rel .. du_rel + 3 */
+    __global const int2 *restrict sets,    /* (Z): first output view (t0, s0) of each work-group row */
+    const int Nt, const int Ns, const int Nv, const int Nu,
+    __global const float *restrict btab,   /* HOST_WEIGHT: the prefix tables, concatenated */
+    __global const int4 *restrict bboxes,  /* HOST_WEIGHT: (Z): dv0, du0, bnv, bnu of each set's table */
+    __global const int *restrict boffs,    /* HOST_WEIGHT: (Z): each table's offset in btab */
+    const float min_weight,
+    __global float *restrict out,          /* (Z VB, Nv, Nu, NC) */
+    __global float *restrict wout)         /* (Z VB, Nv, Nu) */
+{
+    __local float tile[NP * PLANE];
+    const int lid = get_local_id(0);
+    const int tx = lid % NTU, ty = lid / NTU;
+    const int u_t = get_group_id(0) * TU, v_t = get_group_id(1) * TV;
+    const int z = get_group_id(2);
+    const int2 first = sets[z];
+    const long view_px = (long)Nv * Nu;
+
+    float s[VB][R][Q][NP], c[VB][R][Q][NP], p[VB][R][Q][NP];
+    for (int j = 0; j < VB; ++j)
+        for (int r = 0; r < R; ++r)
+            for (int q = 0; q < Q; ++q)
+                for (int ch = 0; ch < NP; ++ch)
+                    s[j][r][q][ch] = c[j][r][q][ch] = p[j][r][q][ch] = 0.0f;
+    int in_block = 0;
+
+    for (int g = 0; g < ngroups; ++g) {
+        const int4 gi = groups[g];
+        const int tt = first.x + gi.x, ss = first.y + gi.y;
+        if ((uint)tt >= (uint)Nt || (uint)ss >= (uint)Ns)
+            continue; /* the same for the whole work-group */
+        const int rows = grows[g];
+        const long vbase = ((long)tt * Ns + ss) * view_px;
+        const int v_s = v_t + gi.z, u_s = u_t + gi.w;
+        barrier(CLK_LOCAL_MEM_FENCE); /* the last group's reads are done */
+#if NP > NC
+        for (int e = lid; e < rows * WS; e += NTH) {
+            const int r = e / WS, col = e - r * WS;
+            const int v = v_s + r, u = u_s + col;
+            const int in = (uint)v < (uint)Nv && (uint)u < (uint)Nu;
+#if HAS_WEIGHT
+            tile[NC * PLANE + r * RP + col] = in ? LOAD(wmap, vbase + (long)v * Nu + u) : 0.0f;
+#else
+            tile[NC * PLANE + r * RP + col] = in ? 1.0f : 0.0f;
+#endif
+        }
+#if HAS_WEIGHT
+        barrier(CLK_LOCAL_MEM_FENCE); /* the weights, before the channels multiply by them */
+#endif
+#endif
+        /* channels: consecutive work-items read consecutive floats of a row (coalesced) */
+        for (int e = lid; e < rows * WS * NC; e += NTH) {
+            const int r = e / (WS * NC), f = e - r * (WS * NC);
+            const int col = f / NC, ch = f - col * NC;
+            const int v = v_s + r, u = u_s + col;
+            const int in = (uint)v < (uint)Nv && (uint)u < (uint)Nu;
+            float val = in ? LOAD(x, (vbase + (long)v * Nu + u) * NC + ch) : 0.0f;
+#if HAS_WEIGHT
+            val *= tile[NC * PLANE + r * RP + col];
+#endif
+            tile[ch * PLANE + r * RP + col] = val;
+        }
+        barrier(CLK_LOCAL_MEM_FENCE);
+        for (int j = 0; j < VB; ++j) {
+            const int q1 = starts[g * (VB + 1) + j + 1];
+            for (int qi = starts[g * (VB + 1) + j]; qi < q1; ++qi) {
+                const int qo = quads[qi];
+                const float4 w = qw[qi];
+                const int at = ((ty * R + (qo >> 16)) * RP) + tx * Q + (qo & 0xffff);
+                for (int r = 0; r < R; ++r)
+                    for (int ch = 0; ch < NP; ++ch) {
+                        __local const float *row = tile + ch * PLANE + at + r * RP;
+                        float win[WIN];
+                        for (int k = 0; k < WIN; ++k)
+                            win[k] = row[k];
+                        for (int q = 0; q < Q; ++q) {
+                            float a = p[j][r][q][ch];
+                            a = fma(w.x, win[q], a);
+                            a = fma(w.y, win[q + 1], a);
+                            a = fma(w.z, win[q + 2], a);
+                            a = fma(w.w, win[q + 3], a);
+                            p[j][r][q][ch] = a;
+                        }
+                    }
+                if (++in_block == QB) { /* uniform: every work-item counts the same quads */
+                    in_block = 0;
+                    for (int jj = 0; jj < VB; ++jj)
+                        for (int r = 0; r < R; ++r)
+                            for (int q = 0; q < Q; ++q)
+                                for (int ch = 0; ch < NP; ++ch) {
+                                    kahan_add(&s[jj][r][q][ch], &c[jj][r][q][ch], p[jj][r][q][ch]);
+                                    p[jj][r][q][ch] = 0.0f;
+                                }
+                }
+            }
+        }
+    }
+    for (int j = 0; j < VB; ++j) {
+        const int sv = first.y + j;
+        if (sv >= Ns)
+            break;
+        const long slot = (long)z * VB + j;
+        for (int r = 0; r < R; ++r) {
+            const int v = v_t + ty * R + r;
+            if (v >= Nv)
+                break;
+            for (int q = 0; q < Q; ++q) {
+                const int u = u_t + tx * Q + q;
+                if (u >= Nu)
+                    break;
+                float a[NP];
+                for (int ch = 0; ch < NP; ++ch) {
+                    kahan_add(&s[j][r][q][ch], &c[j][r][q][ch], p[j][r][q][ch]);
+                    a[ch] = s[j][r][q][ch];
+                }
+#if NP > NC
+                float b = a[NC];
+#else
+                /* the in-image rows a0 .. a1 and columns b0 .. b1 of the table's box */
+                const int4 bbox = bboxes[z];
+                const int a0 = clamp(-v - bbox.x, 0, bbox.z), a1 = clamp(Nv - v - bbox.x, 0, bbox.z);
+                const int b0 = clamp(-u - bbox.y, 0, bbox.w), b1 = clamp(Nu - u - bbox.y, 0, bbox.w);
+                const int tw = bbox.w + 1;
+                __global const float *T = btab + boffs[z];
+                float b = (a1 <= a0 || b1 <= b0) ? 0.0f
+                    : (T[a1 * tw + b1] - T[a0 * tw + b1]) - (T[a1 * tw + b0] - T[a0 * tw + b0]);
+#endif
+                const int valid = b > min_weight;
+                const long o = (slot * Nv + v) * Nu + u;
+                for (int ch = 0; ch < NC; ++ch) {
+                    float y = valid ? a[ch] / b : 0.0f;
+#if CLAMP
+                    y = clamp(y, 0.0f, 1.0f);
+#endif
+                    out[o * NC + ch] = y;
+                }
+                b = valid ? b : 0.0f;
+#if CLAMP
+                b = clamp(b, 0.0f, 1.0f);
+#endif
+                wout[o] = b;
+            }
+        }
+    }
+}

@@ -1,0 +1,186 @@
+"""The tiled gather layout (gpulf.backends.tiles) and the tiled kernels of every kernel
+backend (OpenCL on PoCL, Warp on its CPU device) against the float64 FFT oracle."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import gpulf
+from gpulf import backends, design, fir, reference
+from gpulf.backends import base, tiles
+from gpulf.errors import ParameterError
+
+KERNEL_BACKENDS = sorted({b for b, _ in backends.available()} - {"numpy"})
+HF = design.passband("hyperfan", slope1=0, slope2=1, bw=0.1)
+
+
+def unpack(p: tiles.TilePack, cfg: tiles.TileConfig) -> dict:
+    """Every packed tap as ``{(j, dt, ds, dv, du): w}``, checking the layout's limits."""
+    out = {}
+    for g, (dt, dsr, dv0, du0) in enumerate(p.groups.tolist()):
+        for j in range(cfg.vb):
+            for qi in range(p.starts[g, j], p.starts[g, j + 1]):
+                dvr, dur = int(p.quads[qi]) >> 16, int(p.quads[qi]) & 0xFFFF
+                assert 0 <= dvr <= cfg.hv and 0 <= dur <= cfg.hu - 3
+                assert cfg.tv + dvr <= p.rows[g] <= cfg.tv + cfg.hv
+                for k in range(4):
+                    if p.weights[qi, k] != 0:
+                        key = (j, dt, dsr - j, dv0 + dvr, du0 + dur + k)
+                        assert key not in out
+                        out[key] = float(p.weights[qi, k])
+    return out
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(1, 400), st.integers(0, 2**31 - 1), st.integers(1, 3), st.integers(3, 20), st.integers(0, 12))
+def test_pack_holds_every_tap_once(n, seed, vb, hu, hv):
+    rng = np.random.default_rng(seed)
+    off = np.unique(rng.integers(-15, 16, (n, 4)), axis=0)
+    w = rng.standard_normal(len(off)).astype(np.float32)
+    w[w == 0] = 1
+    cfg = tiles.TileConfig(tu=15, tv=4, q=5, r=2, hu=hu, hv=hv, vb=vb)
+    p = tiles.pack(off, w, cfg)
+    assert unpack(p, cfg) == {(j, *map(int, o)): float(x) for j in range(vb) for o, x in zip(off, w)}
+    assert p.taps == vb * len(w) and 0 < p.fill <= 1
+
+
+def test_pack_of_a_hyperfan_fills_its_quads():
+    taps = fir.design(HF, views=(7, 7)).keep(count=3000)
+    p = tiles.pack(taps.offsets, taps.weights, tiles.TileConfig())
+    assert p.fill > 0.4  # adjacent columns of a row: most quad slots are real taps
+
+
+def test_border_table_is_the_in_image_weight_sum():
+    rng = np.random.default_rng(4)
+    off = np.unique(rng.integers(-6, 7, (300, 4)), axis=0)
+    w = rng.standard_normal(len(off))
+    nv, nu = 9, 7
+    table, box = tiles.border_table(off, w)
+    got = tiles.border_weight(table, box, nv, nu)
+    v, u = np.arange(nv)[:, None, None], np.arange(nu)[None, :, None]
+    inside = (v + off[:, 2] >= 0) & (v + off[:, 2] < nv) & (u + off[:, 3] >= 0) & (u + off[:, 3] < nu)
+    want = (inside * w).sum(axis=-1)
+    sb = np.abs(w).sum()
+    assert np.abs(got - want).max() <= 7 * 2**-24 * sb  # the bound of gpulf.backends.tiles
+
+
+def test_row_pitch_spreads_a_warp_over_the_banks():
+    for width, threads_u, q, r in [(96, 16, 5, 2), (72, 8, 7, 1), (112, 32, 3, 2), (60, 8, 5, 2)]:
+        p = tiles.row_pitch(width, threads_u, q, r)
+        assert width <= p < width + 32
+        lanes = np.arange(32)
+        banks = ((lanes // threads_u) * r * p + (lanes % threads_u) * q) % 32
+        assert np.bincount(banks).max() == 1
+
+
+def test_config_checks():
+    with pytest.raises(ParameterError, match="must be odd"):
+        tiles.TileConfig(q=4, tu=80)
+    with pytest.raises(ParameterError, match="not a multiple"):
+        tiles.TileConfig(tu=81)
+    with pytest.raises(ParameterError, match="at least 3"):
+        tiles.TileConfig(hu=2)
+    with pytest.raises(ParameterError, match="local memory"):
+        tiles.check_fits(tiles.TileConfig(tu=400, tv=64, hu=64, hv=64), 4, 48 * 1024)
+    with pytest.raises(ParameterError, match="vb = 1"):
+        tiles.plan(np.zeros((1, 4), int), np.ones(1, np.float32), [(0, 1)], (1, 1), tiles.TileConfig(vb=2), True)
+
+
+def test_accumulation_constant_counts_the_quads_taps():
+    assert tiles.accumulation_c(8) == base.accumulation_c(32)
+    assert tiles.accumulation_c(1) == base.accumulation_c(4)
+
+
+# --- the tiled kernels ------------------------------------------------------------------------
+
+
+@pytest.fixture(params=KERNEL_BACKENDS)
+def tiled(request):
+    b = backends.get(request.param)
+    was = b.tiled, b.tile
+    b.tiled = True
+    try:
+        yield b
+    finally:
+        b.tiled, b.tile = was
+
+
+def bound(lf, taps, w, y, b_hat, c):
+    """The accumulation bound (gpulf.backends.base) for every output sample."""
+    k, o = taps.to_kernel()
+    xa = np.abs(np.nan_to_num(lf)).astype(np.float64)
+    W = np.ones(lf.shape[:4]) if w is None else w.astype(np.float64)
+    sa = reference.convolve_fft(xa, np.abs(k), o, W, normalize=False)
+    sb = reference.convolve_fft(W, np.abs(k), o, normalize=False)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return base.accumulation_bound(sa, sb, np.where(b_hat == 0, np.inf, b_hat), y, c) + 1e-9
+
+
+LAYOUTS = [
+    tiles.TileConfig(tu=6, tv=4, q=3, r=2, hu=4, hv=3, qb=2),  # many tiles and split groups
+    tiles.TileConfig(tu=10, tv=3, q=5, r=1, hu=8, hv=8, qb=8, vb=2),
+    tiles.TileConfig(tu=7, tv=2, q=7, r=2, hu=16, hv=16, qb=1, vb=3),
+]
+
+
+@pytest.mark.parametrize("layout", LAYOUTS, ids=["small", "vb2", "vb3"])
+@pytest.mark.parametrize("weighted", [False, True], ids=["ones", "weights"])
+def test_tiled_kernels_against_the_oracle(tiled, layout, weighted):
+    tiled.tile = layout
+    rng = np.random.default_rng(7)
+    lf = rng.random((4, 5, 13, 17, 2), dtype=np.float32)
+    lf.reshape(-1)[rng.choice(lf.size, 40, replace=False)] = np.nan
+    w = rng.uniform(0.5, 1, lf.shape[:4]).astype(np.float32) if weighted else None
+    taps = fir.design(HF, pad=(7, 9, 64, 64), views=(4, 5)).keep(fraction=0.05)
+    k, o = taps.to_kernel()
+    ref, wref = reference.convolve_fft(lf.astype(np.float64), k, o, w, return_weight=True)
+    out, wout = gpulf.convolve(lf, taps, w, backend=tiled, clamp=False, return_weight=True)
+    valid = wout != 0
+    assert (out[~valid] == 0).all() and np.isfinite(out).all()
+    lim = bound(lf, taps, w, ref, wout, base.kernel_c(tiled))
+    assert (np.abs(out - ref) <= lim)[valid].all()
+    for view in [(0, 0), (3, 2), (1, 4)]:
+        sl, ws = gpulf.render_slice(lf, taps, view, w, backend=tiled, clamp=False, return_weight=True)
+        np.testing.assert_allclose(sl, out[view], rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(ws, wout[view], rtol=1e-6, atol=1e-7)
+
+
+def test_tiled_half_storage_is_the_half_rounded_input(tiled):
+    tiled.tile = LAYOUTS[0]
+    rng = np.random.default_rng(8)
+    lf = rng.random((3, 3, 11, 9, 3), dtype=np.float32)
+    taps = fir.design(HF, views=(3, 3)).keep(fraction=0.2)
+    half = lf.astype(np.float16).astype(np.float64)
+    k, o = taps.to_kernel()
+    ref = reference.convolve_fft(half, k, o)
+    out = gpulf.convolve(lf, taps, backend=tiled, clamp=False, storage="half")
+    lim = bound(half, taps, None, ref, np.ones(ref.shape[:4]), base.kernel_c(tiled))
+    assert (np.abs(out - ref) <= lim).all()
+    r = gpulf.ops.Renderer(lf, backend=tiled, storage="half")
+    np.testing.assert_allclose(r.render_slice(taps, (1, 2), clamp=False), out[1, 2], rtol=1e-6, atol=1e-7)
+    # the half rounding is the whole difference from float32 storage: up to 2^-11 relative
+    full = gpulf.convolve(lf, taps, backend=tiled, clamp=False)
+    assert 1e-6 < np.abs(out - full).max() < 2**-10
+
+
+def test_half_storage_needs_a_kernel_backend():
+    with pytest.raises(ParameterError, match="needs a kernel backend"):
+        gpulf.render_slice(np.zeros((2, 2, 4, 4), np.float32), fir.Taps([[0, 0, 0, 0]], [1.0]), backend="numpy",
+                           storage="half")
+
+
+def test_tiled_weight_table_equals_the_weight_plane(tiled):
+    """Prefix-table weights (a slice without a weight map) equal the weight plane the
+    kernel sums with a weight map of ones, within the bound."""
+    tiled.tile = LAYOUTS[0]
+    rng = np.random.default_rng(9)
+    lf = rng.random((3, 4, 10, 12, 1), dtype=np.float32)
+    taps = fir.design(HF, views=(3, 4)).keep(fraction=0.1)
+    a, wa = gpulf.render_slice(lf, taps, (1, 1), backend=tiled, clamp=False, return_weight=True)
+    b, wb = gpulf.render_slice(lf, taps, (1, 1), np.ones(lf.shape[:4], np.float32), backend=tiled, clamp=False,
+                               return_weight=True)
+    sb = np.abs(taps.weights).sum()
+    assert np.abs(wa - wb).max() <= 2 * base.kernel_c(tiled) * 2**-24 * sb
