@@ -142,9 +142,12 @@ def baselines(lf: np.ndarray, kernels: dict, reps: int) -> dict:
 
     out = {}
     for name, kernel in kernels.items():
-        b = CupyLinear(lf, kernel)
-        out[name] = {"name": "cupy/cuFFT float32, linear normalised, 3 channels + weight", **cuda_time(b.run, reps)}
-        del b
+        try:
+            b = CupyLinear(lf, kernel)
+            out[name] = {"name": "cupy/cuFFT float32, linear normalised, 3 channels + weight", **cuda_time(b.run, reps)}
+            del b
+        except Exception as exc:  # out of device memory: record it, measure the rest
+            out[name] = {"name": "cupy/cuFFT float32", "error": f"{type(exc).__name__}: {exc}", "median_s": float("nan")}
         cp.get_default_memory_pool().free_all_blocks()
     x = cp.asarray(lf[..., 0])
     H = cp.asarray(np.ones(lf.shape[:3] + (lf.shape[3] // 2 + 1,), dtype=np.float32))
