@@ -61,8 +61,8 @@ LAYOUTS = [dict(tu=tu, tv=tv, q=q, r=r, hu=h, hv=h, qb=qb) for tu, tv, q, r, h, 
     (80, 8, 5, 1, 16, 8), (80, 16, 5, 2, 16, 32), (56, 8, 7, 1, 16, 8), (80, 16, 5, 2, 16, 2),
 ]]
 #: Warp compiles each layout with NVRTC: fewer of them.
-WARP_LAYOUTS = 6
-COUNTS = (500, 1000, 2000, 4000, 10000, 20000, 40000, 80000, 160000)
+WARP_LAYOUTS = 4
+COUNTS = (500, 1000, 2000, 5000, 10000, 20000, 40000, 80000)
 #: FP32 lanes per SM by compute capability (NVIDIA's tables): Hopper, Ada, GA10x 128; GA100, Volta 64.
 LANES = {(9, 0): 128, (8, 9): 128, (8, 6): 128, (8, 7): 128, (8, 0): 64, (7, 0): 64, (7, 5): 64}
 
