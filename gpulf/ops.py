@@ -20,6 +20,7 @@ from . import _checks
 from . import backends as _backends
 from .errors import ParameterError, ParameterTypeError
 from . import slice_fft as _slice_fft
+from . import stream as _stream
 from .backends import base as _base
 from .fir import Taps
 from .fir import design as _design_taps
@@ -139,7 +140,8 @@ def convolve(
     storage: str = "single",
 ):
     """Filter a whole light field by the gather convolution: every view of
-    :func:`render_slice`, computed in chunks of views (progress shown on a terminal).
+    :func:`render_slice` with taps, computed in chunks of views (progress shown on a
+    terminal); a memory-mapped input is read band by band (:mod:`gpulf.stream`).
 
     Parameters are those of :func:`render_slice` without ``view``.
 
@@ -148,18 +150,8 @@ def convolve(
     out : ndarray, the input's shape, float32 (float64 for "double")
     weight : ndarray (Nt, Ns, Nv, Nu), only with ``return_weight``
     """
-    be = _backends.get(backend, device)
-    job, was_4d = _base.plan_gather(
-        lf, taps, weight, be, precision=precision, clamp=clamp, min_weight=min_weight,
-        return_weight=return_weight, slice_only=False, storage=storage,
-    )
-    nt, ns, nv, nu, nc = job.shape
-    out, wout = _base.execute_gather(
-        be, job, clamp=clamp, min_weight=min_weight, return_weight=return_weight, desc=f"convolve ({be.name})"
-    )
-    out = out.reshape(nt, ns, nv, nu, nc)
-    wout = None if wout is None else wout.reshape(nt, ns, nv, nu)
-    return _finish(out, wout, was_4d, return_weight)
+    r = Renderer(lf, weight, backend=backend, device=device, precision=precision, storage=storage, upload=False)
+    return r.convolve(taps, clamp=clamp, min_weight=min_weight, return_weight=return_weight)
 
 
 def shift_sum(
@@ -243,17 +235,24 @@ class Renderer:
         self._storage = _base.check_storage(storage, self.backend)
         p = _checks.choice("precision", precision, ("single", "double"))
         self._precision = p
-        self._x, self._w, self._was_4d = _base.prepare_input(lf, weight, np.float32 if p == "single" else np.float64)
+        self._dtype = np.float32 if p == "single" else np.float64
+        #: a memory-mapped input is read band by band by the spatial method (gpulf.stream)
+        self._mapped = _stream.source(lf, weight)
+        if self._mapped is None:
+            self._x, self._w, self._was_4d = _base.prepare_input(lf, weight, self._dtype)
+        else:
+            self._x = None
+            self._src, self._wsrc, self._was_4d = self._mapped
         self._engine = engine
         self._resident = None
         self._fft = None
         self._taps: dict = {}
-        if _checks.boolean("upload", upload):
+        if _checks.boolean("upload", upload) and self._mapped is None:
             self._upload()
 
     @property
     def shape(self) -> tuple[int, int, int, int, int]:
-        return tuple(self._x.shape)
+        return tuple(self._src.shape if self._x is None else self._x.shape)
 
     def _upload(self):
         if self._resident is None:
@@ -264,6 +263,8 @@ class Renderer:
 
     def _slice_fft(self) -> _slice_fft.SliceFFT:
         if self._fft is None:
+            if self._x is None:  # the fft method holds every view's spectra: read the map whole
+                self._x, self._w, _ = _base.prepare_input(self._src, self._wsrc, self._dtype)
             self._fft = _slice_fft.SliceFFT(None, engine=self._engine, precision=self._precision,
                                             _prepared=(self._x, self._w, self._was_4d))
         return self._fft
@@ -289,18 +290,38 @@ class Renderer:
         return self._taps[key]
 
     def _run(self, taps: Taps, view, slice_only: bool, clamp: bool, min_weight: float, return_weight: bool):
+        if self._x is None:
+            return self._run_streamed(taps, view, slice_only, clamp, min_weight, return_weight)
         job = _base.plan_taps(self._x, self._w, taps, self.backend, view=view, clamp=clamp, min_weight=min_weight,
                               return_weight=return_weight, slice_only=slice_only, resident=self._upload(),
                               storage=self._storage)
         return _base.execute_gather(self.backend, job, clamp=clamp, min_weight=min_weight, return_weight=return_weight,
                                     desc=f"convolve ({self.backend.name})")
 
+    def _run_streamed(self, taps: Taps, view, slice_only: bool, clamp: bool, min_weight: float, return_weight: bool):
+        """:meth:`_run` for a memory-mapped input: only the rows the taps reach are read."""
+        taps = _base._check_taps(taps)
+        _base._check_gather_options(clamp, min_weight, return_weight)
+        if self._precision != "single" or self._storage != "single":
+            raise ParameterError("a memory-mapped light field streams in single precision and float32 storage")
+        nt, ns, nv, nu, nc = self.shape
+        _base.check_index_range(self.shape, 4, self.backend, taps.halo)
+        if slice_only:
+            t0, s0 = _checks.view_index("view", ((nt - 1) // 2, (ns - 1) // 2) if view is None else view, (nt, ns))
+            out, wout = _stream.render_slice_streamed(self._src, self._wsrc, taps, (t0, s0), self.backend, clamp=clamp,
+                                                      min_weight=min_weight, return_weight=return_weight)
+            return out[None], None if wout is None else wout[None]
+        out, wout = _stream.convolve_streamed(self._src, self._wsrc, taps, self.backend, clamp=clamp,
+                                              min_weight=min_weight, return_weight=return_weight)
+        return out.reshape(nt * ns, nv, nu, nc), None if wout is None else wout.reshape(nt * ns, nv, nu)
+
     def plan(self, filter: Any, view: tuple[int, int] | None = None, *, keep: Any = None, support: Any = None) -> dict:
         """Estimated seconds of one view by each method (:func:`plan_view`)."""
         keep = _check_keep(keep)
         taps = filter if isinstance(filter, Taps) else None
         return plan_view(self.shape, filter, view, backend=self.backend, engine=self._slice_fft().engine, keep=keep,
-                         support=support, weighted=self._w is not None, taps=taps,
+                         support=support, weighted=(self._w if self._x is not None else self._wsrc) is not None,
+                         taps=taps,
                          spectra_resident=self._fft is not None and bool(self._fft._spectra),
                          precision=self._precision)
 
