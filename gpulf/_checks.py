@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ParameterError, ParameterTypeError, ResourceError
+from .errors import DataError, ParameterError, ParameterTypeError, ResourceError
 
 #: Default threshold below which a filtered weight marks an output sample invalid
 #: (DESIGN.md: 10 * eps(float32), the toolbox's ``MinWeight``).
@@ -226,3 +226,49 @@ def view_index(name: str, view: Any, grid: Sequence[int]) -> tuple[int, int]:
     t0 = number(f"{name}[0]", t0, lo=0, hi=grid[0] - 1, integer=True)
     s0 = number(f"{name}[1]", s0, lo=0, hi=grid[1] - 1, integer=True)
     return t0, s0
+
+
+#: :func:`samples`: a valid sample above this lies far outside the nominal [0, 1] scale, and
+#: more than :data:`SCALE_FRACTION` of them say that the scale is another one.
+SCALE_LIMIT = 2.0
+SCALE_FRACTION = 0.01
+
+
+def samples(data: np.ndarray, weight: np.ndarray | None, *, clamp: bool, name: str = "the light field") -> None:
+    """Refuse samples that cannot be filtered as asked (:class:`~gpulf.errors.DataError`).
+
+    - No valid sample (every one non-finite or of weight 0): the output would be all
+      invalid (zeros).
+    - With ``clamp``: more than :data:`SCALE_FRACTION` of the valid samples above
+      :data:`SCALE_LIMIT`, i.e. a light field in another scale than linear [0, 1] (a float
+      file in 0..255, say): clamping the output to [0, 1] would flatten it. Noise on [0, 1]
+      data stays far below that. Integer samples are scaled by their type's range when
+      filtered and are not checked for scale.
+
+    One pass over the samples, one view row (``data[t]``) in memory at a time, so that a
+    memory-mapped light field is read, never loaded whole.
+    """
+    valid = above = 0
+    top = -math.inf
+    clamp = clamp and data.dtype.kind == "f"
+    for t in range(data.shape[0]):
+        x = np.asarray(data[t])
+        ok = np.isfinite(x)
+        if weight is not None:
+            w = np.asarray(weight[t]) > 0
+            ok &= w[..., None] if x.ndim == w.ndim + 1 else w
+        n = int(np.count_nonzero(ok))
+        if n:
+            vals = x[ok]
+            valid += n
+            above += int(np.count_nonzero(vals > SCALE_LIMIT))
+            top = max(top, float(vals.max()))
+    if valid == 0:
+        raise DataError(f"{name} has no valid sample (every sample is NaN or infinite, or has weight 0): "
+                        "nothing to filter")
+    if clamp and above > SCALE_FRACTION * valid:
+        raise DataError(
+            f"{name} is not in the linear [0, 1] scale: {100.0 * above / valid:.3g} % of its samples exceed "
+            f"{SCALE_LIMIT:g} (largest {top:.6g}), and clamping the output to [0, 1] would flatten them; rescale "
+            "it (a float file in 0..255: divide by 255) or filter it as it is without clamping (--no-clamp, clamp=False)"
+        )

@@ -5,8 +5,9 @@ built-in exception a caller would expect (``ValueError``, ``TypeError``,
 ``FileNotFoundError`` ...), so ``except ValueError`` keeps working.
 
 Each class carries ``exit_code``: the command-line tool exits with 2 for usage errors (a bad
-parameter or option) and 1 for runtime errors (a missing file, a corrupt file, a device that
-fails, a request that does not fit in memory).
+parameter or option) and 1 for runtime errors (a missing file, a corrupt file, unusable
+data, an output that cannot be written, a device that fails, a request that does not fit
+in memory).
 """
 
 from __future__ import annotations
@@ -36,6 +37,20 @@ class InputFileNotFoundError(GpulfError, FileNotFoundError):
 
 class FormatError(GpulfError, ValueError):
     """A file exists but cannot be read as what it claims to be (corrupt, truncated, mismatched)."""
+
+
+class DataError(GpulfError, ValueError):
+    """The samples themselves cannot be filtered as asked: none is finite, or their scale is
+    not the linear [0, 1] intensity that the options assume. A problem of the data, not of
+    the command line (exit status 1)."""
+
+
+class OutputError(GpulfError, OSError):
+    """An output cannot be written: the disk or quota is full, the file-size limit is reached,
+    the folder is read-only or not writable. Nothing was left under the output's name.
+
+    ``errno`` is the operating system's error number (e.g. ``errno.ENOSPC``) when one caused it.
+    """
 
 
 class MissingDependencyError(GpulfError, ImportError):

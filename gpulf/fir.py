@@ -215,7 +215,7 @@ def _edge_mass(h: np.ndarray, axis: int) -> float:
     a = np.square(np.moveaxis(h, axis, 0))
     n = a.shape[0]
     if n < 5:
-        return 0.0
+        return 1.0  # every slice is one of the outermost two: nothing shows the response fits
     edge = a[:2].sum() + a[-2:].sum()
     return float(edge / max(a.sum(), 1e-300))
 

@@ -28,7 +28,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from . import _checks, planner, progress
-from ._atomic import atomic_path
+from ._atomic import atomic_memmap
 from .errors import ParameterError, ParameterTypeError, ResourceError
 from .fftengine import Engine, get_engine
 from .fir import design_kernel, kernel_support
@@ -350,11 +350,9 @@ def write_output(out, shape: Sequence[int], dtype, fill: Callable[[np.ndarray], 
         if isinstance(target, np.memmap):
             target.flush()
         return target
-    with atomic_path(path, suffix=".npy") as tmp:
-        mm = np.lib.format.open_memmap(tmp, mode="w+", dtype=dtype, shape=tuple(shape))
+    with atomic_memmap(path, tuple(shape), dtype) as mm:
         fill(mm)
-        mm.flush()
-        del mm
+    del mm
     return np.load(path, mmap_mode="r")
 
 

@@ -125,7 +125,7 @@ def _resolve(lf: LightField, spec: FilterSpec) -> tuple[Passband, dict | None]:
     return res.passband, res.to_dict()
 
 
-def run(lf: LightField, spec: FilterSpec, *, out=None) -> tuple[LightField, dict]:
+def run(lf: LightField, spec: FilterSpec, *, out=None, name: str | None = None) -> tuple[LightField, dict]:
     """Filter one light field as ``spec`` says.
 
     Parameters
@@ -135,6 +135,14 @@ def run(lf: LightField, spec: FilterSpec, *, out=None) -> tuple[LightField, dict
     out : optional
         Destination for the hybrid method (array, memmap or ``.npy`` path), streamed block
         by block; other methods compute in memory.
+    name : str, optional
+        What to call the light field in error messages (default: its ``meta["source"]``).
+
+    Raises
+    ------
+    DataError
+        Before any work: no valid sample, or (with ``spec.clamp``) samples in another scale
+        than [0, 1] (:func:`gpulf._checks.samples`).
 
     Returns
     -------
@@ -146,6 +154,7 @@ def run(lf: LightField, spec: FilterSpec, *, out=None) -> tuple[LightField, dict
         The same record as ``meta["gpulf_filter"]``.
     """
     t0 = time.perf_counter()
+    _checks.samples(lf.data, lf.weight, clamp=spec.clamp, name=name or str(lf.meta.get("source", "the light field")))
     pb, tuned = _resolve(lf, spec)
     t_tune = time.perf_counter() - t0
     weights: dict[str, np.ndarray] = {}
@@ -212,12 +221,12 @@ def process(src, dst, spec: FilterSpec, *, view: tuple[int, int] | None = None, 
     """
     from . import io
 
+    from ._atomic import check_outputs
+
     dst = Path(dst)
     suf = _suffix(dst)
-    if not dst.parent.is_dir():
-        from .errors import InputFileNotFoundError
-
-        raise InputFileNotFoundError(f"output folder does not exist: {dst.parent}")
+    check_outputs([dst, io.weight_path(dst)] if suf == ".npy" else [dst],
+                  inputs=[src, io.weight_path(src)] if str(src).lower().endswith(".npy") else [src])
     t0 = time.perf_counter()
     lf = io.read(src, **(read_opts or {}))
     t_read = time.perf_counter() - t0
@@ -226,7 +235,7 @@ def process(src, dst, spec: FilterSpec, *, view: tuple[int, int] | None = None, 
     if suf == ".png" and lf.shape[-1] not in (1, 3):
         raise ParameterError(f"a PNG holds 1 or 3 channels, the light field has {lf.shape[-1]}: write .tif or .npz")
     stream = suf == ".npy" and spec.method == "hybrid" and spec.backscatter is None
-    result, record = run(lf, spec, out=dst if stream else None)
+    result, record = run(lf, spec, out=dst if stream else None, name=str(src))
     t1 = time.perf_counter()
     if suf == ".npz":
         io.write(dst, result)

@@ -94,7 +94,8 @@ def test_cli_six_inputs_one_corrupt_on_two_workers(tmp_path):
         assert Path(e["png"]).stat().st_size > 0 and e["spec"]["method"] == "frequency"
         assert e["params"]["passband"] == e["spec"]["passband"] and e["params"]["method"] == "frequency"
         assert {"read_s", "tune_s", "filter_s", "write_s", "png_s", "total_s"} <= set(e["timings"])
-        assert Path(e["output"]).name == batch.output_name(e["input"]) + ".npz"
+        assert Path(e["output"]).name == batch.output_name(e["input"], e["spec"], e["read"]) + ".npz"
+        assert Path(e["png"]).name == Path(e["output"]).with_suffix(".png").name
 
 
 def test_worker_killed_mid_batch_then_resume_does_nothing(client, tmp_path):
@@ -211,15 +212,75 @@ def test_validation_before_anything_starts(tmp_path, monkeypatch):
     assert not (tmp_path / "out" / "manifest.jsonl").exists()
 
 
-def test_output_names_are_stem_and_path_hash(tmp_path):
+def test_output_names_are_stem_and_a_hash_of_path_and_result_options(tmp_path):
     a, b = tmp_path / "a" / "scene.npz", tmp_path / "b" / "scene.npz"
     for p in (a, b):
         p.parent.mkdir()
         p.write_bytes(b"")
-    na, nb = batch.output_name(a), batch.output_name(b)
+    na, nb = batch.output_name(a, SPEC), batch.output_name(b, SPEC)
     assert na.startswith("scene-") and nb.startswith("scene-") and na != nb
-    assert batch.output_name(tmp_path / "a" / ".." / "a" / "scene.npz") == na
-    assert batch.output_name(tmp_path / "a").startswith("a-")
+    assert batch.output_name(tmp_path / "a" / ".." / "a" / "scene.npz", SPEC) == na
+    assert batch.output_name(tmp_path / "a", SPEC).startswith("a-")
+    d = SPEC.to_dict()
+    other_bw = {**d, "passband": {**d["passband"], "bw": 0.035}}
+    # every option that shapes the result names another file ...
+    for changed in (other_bw, {**d, "method": "circular"}, {**d, "clamp": False}, {**d, "taps": 0.5},
+                    {**d, "backscatter": "after"}):
+        assert batch.output_name(a, changed) != na, changed
+    assert batch.output_name(a, SPEC, {"pattern": "v_{t}_{s}.png"}) != na
+    # ... the resources choose only where and how fast: the same name
+    for same in ({**d, "memory_limit": "1GiB"}, {**d, "backend": "numpy"}, {**d, "engine": "numpy"}):
+        assert batch.output_name(a, same) == na, same
+    assert batch.output_name(a, FilterSpec.from_dict(d)) == batch.output_name(a, d)
+
+
+def test_other_options_write_beside_earlier_results_and_the_manifest_stays_true(client, tmp_path):
+    """The issue's reproduction: --bw 0.05, then --bw 0.035, each with --png: two results, each
+    entry's file (and PNG) the filter its entry names; a resource-only change is skipped; an input
+    rewritten since is filtered again under its name, and a PNG not asked for then goes."""
+    (src,) = _inputs(tmp_path / "in", 1)
+    out = tmp_path / "out"
+
+    def spec(bw, **kw):
+        return FilterSpec(passband=design.passband("hyperfan", slope1=0, slope2=1, bw=bw).to_dict(),
+                          method="frequency", **kw)
+
+    def check(entry, lf):
+        pb = design.Passband.from_dict(entry["spec"]["passband"])
+        want = reference.filter_fft(lf.data, pb(kernel_support(pb, lf.views)), lf.weight, linear=True)
+        np.testing.assert_allclose(io.read(entry["output"]).data, want, atol=1e-5)
+        if entry["png"] is not None:
+            ref = tmp_path / "ref.png"
+            io.write_image(ref, io.read(entry["output"]).view())
+            assert Path(entry["png"]).read_bytes() == ref.read_bytes()
+
+    e1 = batch.run([src], out, spec(0.05), client, png=True).entries[0]
+    e2 = batch.run([src], out, spec(0.035), client, png=True).entries[0]
+    assert e1["output"] != e2["output"] and e1["png"] != e2["png"]
+    assert Path(e1["png"]).read_bytes() != Path(e2["png"]).read_bytes()
+    old = io.read(src)
+    for e in mf.read_manifest(out / "manifest.jsonl"):
+        check(e, old)
+    again = batch.run([src], out, spec(0.035, memory_limit="1GiB"), client, png=True)
+    assert again.skipped == (str(src.resolve()),) and again.entries[0] == e2
+    io.write(src, LightField(np.random.default_rng(8).random(SHAPE).astype(np.float32)))
+    e3 = batch.run([src], out, spec(0.035), client).entries[0]
+    assert e3["output"] == e2["output"] and e3["png"] is None and not Path(e2["png"]).exists()
+    check(e3, io.read(src))
+    check(e1, old)  # the other result is untouched and still what its entry says
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        [Path(e1["output"]).name, Path(e1["png"]).name, Path(e2["output"]).name, "manifest.jsonl"])
+
+
+def test_output_folder_must_not_be_an_input_folder(tmp_path):
+    views = tmp_path / "views"
+    views.mkdir()
+    for t in range(2):
+        for s in range(2):
+            io.write_image(views / f"v_{t}_{s}.png", np.full((4, 5), 0.5))
+    with pytest.raises(ParameterError, match="input folder"):
+        batch.run([views], views, SPEC)
+    assert sorted(p.name for p in views.iterdir()) == [f"v_{t}_{s}.png" for t in range(2) for s in range(2)]
 
 
 def test_cli_parses_every_filter_option_as_gpulf_filter_does():

@@ -347,7 +347,7 @@ def test_read_views_into_a_memmap_equals_the_in_memory_read(tmp_path):
 
 def test_read_views_too_big_for_memory_suggests_out(tmp_path, monkeypatch):
     _codes_folder(tmp_path, lambda t, s: f"v_{t}_{s}.png")
-    monkeypatch.setattr("gpulf.io._stream._physical_memory", lambda: 100)
+    monkeypatch.setattr("gpulf._checks.physical_memory", lambda: 100)
     with pytest.raises(gpulf.ResourceError, match="out="):
         io.read_views(tmp_path)
 

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import hashlib
+import json
 import os
 import re
-import tempfile
 import time
 import uuid
 from collections.abc import Callable, Iterable, Iterator, Mapping
@@ -15,18 +16,24 @@ from pathlib import Path
 from typing import Any
 
 from .. import _checks, progress
-from ..errors import InputFileNotFoundError, ParameterError, ParameterTypeError, ResourceError
+from .._atomic import check_outputs
+from ..errors import InputFileNotFoundError, OutputError, ParameterError, ParameterTypeError, ResourceError
 from ..pipeline import FilterSpec, process
 from . import manifest as mf
 from ._cluster import GPU, check_target, connect, import_distributed, resource_total
 
-__all__ = ["run", "BatchResult", "needs_gpu", "output_name", "GPU_ENGINES"]
+__all__ = ["run", "BatchResult", "needs_gpu", "output_name", "result_options", "input_stamp", "GPU_ENGINES",
+           "RESOURCE_KEYS"]
 
 #: FFT engines that compute on a GPU (:mod:`gpulf.fftengine`).
 GPU_ENGINES = ("cupy", "pyvkfft")
 #: Methods that may run the spatial kernels, where ``backend``/``device`` apply.
 _SPATIAL_METHODS = ("spatial", "auto")
 _HASH_CHARS = 10
+#: Filter-spec keys that choose only where and how fast the filter runs, not its result
+#: (every linear method computes the same filter to float32 round-off): they do not enter
+#: an output's name (:func:`output_name`).
+RESOURCE_KEYS = ("memory_limit", "backend", "device", "engine")
 
 
 # --------------------------------------------------------------------------------------
@@ -81,18 +88,54 @@ class _Job:
     input: str
     output: str
     png: str | None
+    stamp: list  # the input's state when the job was planned (:func:`input_stamp`)
 
 
-def output_name(path: str | os.PathLike) -> str:
-    """The output name (no suffix) of an input: its stem and a hash of its absolute path.
+def result_options(spec: FilterSpec | Mapping[str, Any], read_opts: Mapping[str, Any] | None = None) -> dict:
+    """The options that shape a result, as the manifest stores them: the filter spec without
+    the keys of :data:`RESOURCE_KEYS`, and the reading options."""
+    d = spec.to_dict() if isinstance(spec, FilterSpec) else dict(spec)
+    return mf.normalised({"spec": {k: v for k, v in d.items() if k not in RESOURCE_KEYS},
+                          "read": dict(read_opts or {})})
 
-    ``scenes/flowers.npz`` -> ``flowers-3f2a9c01bd``; two inputs share a name only if their
-    resolved paths do (a hash collision is refused by :func:`run`).
+
+def output_name(path: str | os.PathLike, spec: FilterSpec | Mapping[str, Any],
+                read_opts: Mapping[str, Any] | None = None) -> str:
+    """The output name (no suffix) of an input filtered by ``spec``: the input's stem and a
+    hash of its absolute path and of :func:`result_options`.
+
+    ``scenes/flowers.npz`` -> ``flowers-3f2a9c01bd``. Another input, or options that give
+    another result (passband, tuning, method, kept taps, clamping, backscatter, reading
+    options), give another name, so a result is never replaced by one made otherwise; the
+    resources (:data:`RESOURCE_KEYS`: memory limit, backend, device, FFT engine) change
+    only where and how fast the same filter runs, and keep the name. A hash collision of
+    two inputs is refused by :func:`run`.
     """
     p = Path(path).resolve()
     stem = re.sub(r"[^A-Za-z0-9._-]+", "_", p.stem if p.is_file() else p.name).strip("._")[:80] or "input"
-    digest = hashlib.sha256(os.fsencode(str(p))).hexdigest()[:_HASH_CHARS]
+    key = json.dumps({"input": str(p), **result_options(spec, read_opts)}, sort_keys=True)
+    digest = hashlib.sha256(key.encode("utf-8", "surrogateescape")).hexdigest()[:_HASH_CHARS]
     return f"{stem}-{digest}"
+
+
+def input_stamp(path: str | os.PathLike) -> list:
+    """Size and modification time (ns) of an input file, or of every file of an input folder
+    (sorted by name): an input changed since its result was made is filtered again."""
+    p = Path(path)
+    files = [p] if p.is_file() else sorted(q for q in p.iterdir() if q.is_file())
+    out = []
+    for f in files:
+        st = f.stat()
+        out.append([f.name, st.st_size, st.st_mtime_ns])
+    return out
+
+
+def _read_options(read_opts) -> dict:
+    if read_opts is None:
+        return {}
+    if not isinstance(read_opts, Mapping):
+        raise ParameterTypeError(f"read_opts must be a dict of gpulf.io.read options, got {type(read_opts).__name__}")
+    return mf.normalised(dict(read_opts))
 
 
 def _as_spec(spec) -> FilterSpec:
@@ -109,14 +152,14 @@ def _out_folder(out_dir) -> Path:
         raise ParameterError(f"out_dir {str(out)!r} exists and is not a folder")
     try:
         out.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=out):
-            pass
     except OSError as exc:
-        raise ParameterError(f"out_dir {str(out)!r} is not a writable folder: {exc}") from None
+        err = OutputError(f"cannot create the output folder {out}: {exc.strerror or exc}")
+        err.errno = exc.errno
+        raise err from None
     return out.resolve()
 
 
-def _sources(inputs) -> dict[str, str]:
+def _sources(inputs, spec: FilterSpec, read_opts: Mapping[str, Any] | None) -> dict[str, str]:
     """Output name -> resolved input path, each input checked to exist and to appear once."""
     if isinstance(inputs, (str, os.PathLike)):
         inputs = [inputs]
@@ -133,7 +176,7 @@ def _sources(inputs) -> dict[str, str]:
     names: dict[str, str] = {}
     for p in paths:
         src = str(p.resolve())
-        name = output_name(src)
+        name = output_name(src, spec, read_opts)
         if name in names:
             why = "is given twice" if names[name] == src else f"maps to the same output name as {names[name]}"
             raise ParameterError(f"input {src} {why}")
@@ -141,9 +184,12 @@ def _sources(inputs) -> dict[str, str]:
     return names
 
 
-def _done(job: _Job, entry: dict | None, spec: dict) -> bool:
-    """The resume rule: the last complete entry succeeded with this spec and its files exist."""
-    return (entry is not None and entry["status"] == "ok" and entry["spec"] == spec
+def _done(job: _Job, entry: dict | None, options: dict) -> bool:
+    """The resume rule: the output's last complete entry succeeded with the same result options
+    on the input as it is now, and its files exist."""
+    return (entry is not None and entry["status"] == "ok"
+            and result_options(entry["spec"], entry.get("read")) == options
+            and entry.get("input_stamp") == mf.normalised(job.stamp)
             and Path(job.output).is_file() and (job.png is None or (entry["png"] is not None and Path(job.png).is_file())))
 
 
@@ -159,9 +205,10 @@ def _worker_address() -> str | None:
         return None
 
 
-def _entry(job: _Job, spec: FilterSpec, *, worker: str | None, seconds: float | None, record: dict | None = None,
-           png_s: float | None = None, error: BaseException | None = None) -> dict:
-    """A manifest entry (:data:`gpulf.batch.manifest.REQUIRED` keys) for a finished job."""
+def _entry(job: _Job, spec: FilterSpec, read_opts: dict, *, worker: str | None, seconds: float | None,
+           record: dict | None = None, png_s: float | None = None, error: BaseException | None = None) -> dict:
+    """A manifest entry (:data:`gpulf.batch.manifest.REQUIRED` keys, ``read`` and
+    ``input_stamp``) for a finished job."""
     timings: dict[str, float | None] = {"total_s": seconds}  # None: the job's worker was lost
     params = None
     if record is not None:
@@ -170,7 +217,8 @@ def _entry(job: _Job, spec: FilterSpec, *, worker: str | None, seconds: float | 
                        filter_s=record["time_filter_s"], write_s=record["time_write_s"], png_s=png_s)
     return mf.normalised({
         "format": mf.FORMAT, "version": mf.VERSION, "status": "ok" if error is None else "error",
-        "input": job.input, "output": job.output, "png": job.png, "spec": spec.to_dict(), "params": params,
+        "input": job.input, "output": job.output, "png": job.png, "spec": spec.to_dict(), "read": read_opts,
+        "input_stamp": job.stamp, "params": params,
         "timings": timings, "worker": worker,
         "error": None if error is None else f"{type(error).__name__}: {str(error) or repr(error)}",
         "finished": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
@@ -189,17 +237,25 @@ def _write_png(npz: str, png: str) -> float:
     return time.perf_counter() - t0
 
 
-def _job(job: _Job, spec: FilterSpec) -> dict:
-    """Run one job; every failure becomes an error entry (a lost worker surfaces on the client)."""
+def _job(job: _Job, spec: FilterSpec, read_opts: dict) -> dict:
+    """Run one job; every failure becomes an error entry (a lost worker surfaces on the client).
+
+    A PNG of the output's name that this job does not write is removed once the new output is
+    in place: it would show an earlier result (of an input that has changed since)."""
     t0 = time.perf_counter()
     worker = _worker_address()
     try:
         with progress.quiet():  # a worker's stderr may be the user's terminal
-            record = process(job.input, job.output, spec)
-            png_s = None if job.png is None else _write_png(job.output, job.png)
+            record = process(job.input, job.output, spec, read_opts=read_opts)
+            if job.png is None:
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(Path(job.output).with_suffix(".png"))
+                png_s = None
+            else:
+                png_s = _write_png(job.output, job.png)
     except Exception as exc:  # one bad input fails alone, recorded with its error
-        return _entry(job, spec, worker=worker, seconds=time.perf_counter() - t0, error=exc)
-    return _entry(job, spec, worker=worker, seconds=time.perf_counter() - t0, record=record, png_s=png_s)
+        return _entry(job, spec, read_opts, worker=worker, seconds=time.perf_counter() - t0, error=exc)
+    return _entry(job, spec, read_opts, worker=worker, seconds=time.perf_counter() - t0, record=record, png_s=png_s)
 
 
 # --------------------------------------------------------------------------------------
@@ -249,7 +305,7 @@ class BatchResult:
         return f"{self.ok} ok, {self.failed} failed{skipped} (see {self.manifest})"
 
 
-def _submit(client, jobs: list[_Job], spec: FilterSpec, resources: dict | None) -> Iterator[dict]:
+def _submit(client, jobs: list[_Job], spec: FilterSpec, read_opts: dict, resources: dict | None) -> Iterator[dict]:
     """Run ``jobs`` on ``client``'s workers; yield their entries as they finish.
 
     A worker that dies mid-job has its tasks rescheduled by the scheduler on the others
@@ -260,8 +316,8 @@ def _submit(client, jobs: list[_Job], spec: FilterSpec, resources: dict | None) 
     distributed = import_distributed()
     tag = uuid.uuid4().hex[:8]  # keys unique per call: a shared client may hold an earlier batch's
     futures = {
-        client.submit(_job, job, spec, key=f"gpulf-batch-{tag}-{Path(job.output).stem}", resources=resources,
-                      pure=False): job
+        client.submit(_job, job, spec, read_opts, key=f"gpulf-batch-{tag}-{Path(job.output).stem}",
+                      resources=resources, pure=False): job
         for job in jobs
     }
     for fut in progress.progress(distributed.as_completed(futures), total=len(futures), desc="batch", unit="lf"):
@@ -269,7 +325,7 @@ def _submit(client, jobs: list[_Job], spec: FilterSpec, resources: dict | None) 
         try:
             entry = fut.result()
         except Exception as exc:  # KilledWorker, a cancelled future, a worker-side BaseException
-            entry = _entry(job, spec, worker=None, seconds=None, error=exc)
+            entry = _entry(job, spec, read_opts, worker=None, seconds=None, error=exc)
         fut.release()
         yield entry
 
@@ -284,14 +340,22 @@ def run(
     scheduler: str | None = None,
     png: bool = False,
     force: bool = False,
+    read_opts: Mapping[str, Any] | None = None,
 ) -> BatchResult:
     """Filter many light fields on Dask workers, resumably, recording each in a manifest.
 
-    Each input (a file or folder that :func:`gpulf.io.read` reads) is read, filtered as
-    ``filter_spec`` says (any method/backend, or ``auto`` SURE tuning per input) and written
-    atomically to ``out_dir/<stem>-<hash>.npz`` (:func:`output_name`), with ``png`` also the
+    Each input (a file or folder that :func:`gpulf.io.read` reads, with ``read_opts``) is
+    read, filtered as ``filter_spec`` says (any method/backend, or ``auto`` SURE tuning per
+    input) and written atomically to ``out_dir/<stem>-<hash>.npz``, with ``png`` also the
     centre view as ``<stem>-<hash>.png``, by :func:`gpulf.pipeline.process` on a worker. A
-    failing input fails alone; the others complete.
+    failing input fails alone; the others complete, and the failed one's output (if an
+    earlier run made it) stays as it was.
+
+    Output names: the hash covers the input's path and every option that shapes the result
+    (:func:`output_name`), so a run with other options writes beside the earlier results
+    instead of over them, and each manifest entry keeps describing the file it names. A PNG
+    is always the view of the ``.npz`` of its name: a job run without ``png`` removes a PNG
+    left from an earlier run of that name.
 
     Where it runs: ``client`` (a :class:`distributed.Client`), else a client of the scheduler
     at ``scheduler``, else a new :class:`distributed.LocalCluster` of ``workers`` processes
@@ -306,15 +370,17 @@ def run(
 
     The manifest ``out_dir/manifest.jsonl`` gets one JSON line per job run, written by this
     process as the job finishes (:mod:`gpulf.batch.manifest`): ``status`` ("ok"/"error"),
-    ``input``, ``output``, ``png``, ``spec`` (:meth:`FilterSpec.to_dict`), ``params`` (the
-    passband, SURE's tuning record, the method, kernel support, input shape, invalid
-    fraction), ``timings`` (``read_s``, ``tune_s``, ``filter_s``, ``write_s``, ``png_s``,
-    ``total_s``: seconds), ``worker`` (address), ``error`` ("Type: message") and
-    ``finished`` (UTC time).
+    ``input``, ``output``, ``png``, ``spec`` (:meth:`FilterSpec.to_dict`), ``read`` (the
+    reading options), ``input_stamp`` (:func:`input_stamp`), ``params`` (the passband,
+    SURE's tuning record, the method, kernel support, input shape, invalid fraction),
+    ``timings`` (``read_s``, ``tune_s``, ``filter_s``, ``write_s``, ``png_s``, ``total_s``:
+    seconds), ``worker`` (address), ``error`` ("Type: message") and ``finished`` (UTC time).
 
-    Resume: an input is skipped when its last complete manifest entry has status ok and the
-    same spec and its output (and PNG, if asked for) exists; nothing is started at all when
-    every input is skipped. ``force`` runs every input again.
+    Resume: an input is skipped when the last complete manifest entry of its output has
+    status ok, the same result options and the input's current :func:`input_stamp` (an
+    input rewritten since is filtered again, under the same name), and its output (and PNG,
+    if asked for) exists; nothing is started at all when every input is skipped. ``force``
+    runs every input again.
 
     Parameters
     ----------
@@ -330,6 +396,8 @@ def run(
         Address of a running scheduler, e.g. ``"tcp://10.0.0.1:8786"``.
     png : bool
     force : bool
+    read_opts : dict, optional
+        Options of :func:`gpulf.io.read` for every input (e.g. ``{"pattern": "cam_{t}_{s}.png"}``).
 
     Returns
     -------
@@ -338,7 +406,10 @@ def run(
     Raises
     ------
     InputFileNotFoundError, ParameterError, ParameterTypeError
-        Before anything starts: a missing input, a bad spec or option, an unwritable folder.
+        Before anything starts: a missing input, a bad spec or option, an output folder that
+        is an input folder.
+    OutputError
+        Before anything starts: the output folder cannot be created or written.
     MissingDependencyError
         Dask distributed is not installed (extra ``gpulf[dask]``).
     ResourceError
@@ -349,17 +420,19 @@ def run(
     spec = _as_spec(filter_spec)
     png = _checks.boolean("png", png)
     force = _checks.boolean("force", force)
+    read_opts = _read_options(read_opts)
     workers = check_target(client, scheduler, workers)
-    sources = _sources(inputs)
+    sources = _sources(inputs, spec, read_opts)
     out = _out_folder(out_dir)
-    jobs = [_Job(src, str(out / f"{name}.npz"), str(out / f"{name}.png") if png else None)
+    jobs = [_Job(src, str(out / f"{name}.npz"), str(out / f"{name}.png") if png else None, input_stamp(src))
             for name, src in sources.items()]
     manifest = out / mf.MANIFEST_NAME
-    spec_d = mf.normalised(spec.to_dict())
-    last = {e["input"]: e for e in mf.read_manifest(manifest)}
-    todo = [j for j in jobs if force or not _done(j, last.get(j.input), spec_d)]
+    check_outputs([manifest] + [p for j in jobs for p in (j.output, j.png) if p is not None], inputs=sources.values())
+    options = result_options(spec, read_opts)
+    last = {e["output"]: e for e in mf.read_manifest(manifest)}
+    todo = [j for j in jobs if force or not _done(j, last.get(j.output), options)]
     skipped = tuple(j.input for j in jobs if j not in todo)
-    entries = {i: last[i] for i in skipped}
+    entries = {j.input: last[j.output] for j in jobs if j not in todo}
     if todo:
         gpu = needs_gpu(spec)
         resources = {GPU: 1} if gpu else None
@@ -371,7 +444,7 @@ def run(
                     f"worker of the cluster declares a {GPU!r} resource: start one worker per GPU with "
                     f"'dask worker ADDRESS --resources {GPU}=1'"
                 )
-            for entry in _submit(c, todo, spec, resources):
+            for entry in _submit(c, todo, spec, read_opts, resources):
                 mf.append(manifest, entry)
                 entries[entry["input"]] = entry
     return BatchResult(out, manifest, tuple(entries[j.input] for j in jobs), skipped, time.perf_counter() - t0)

@@ -2,7 +2,13 @@
 
 Each subcommand lives in its own module ``gpulf.cli.<name>`` with two functions:
 ``add_parser(subparsers)`` and ``run(args) -> int``. Errors print one line; usage errors
-exit with 2, runtime errors with 1; ``--debug`` shows the traceback instead.
+exit with 2, runtime errors with 1; ``--debug`` shows the traceback instead. Failures of the
+operating system (a full disk, a read-only folder, the file-size limit, no memory) are
+runtime errors with a plain message; only a bug in gpulf says "internal error". ``-q`` and
+``--debug`` may be given before or after the command's name.
+
+Option values may be negative numbers in any notation (``--plane -1e-3``,
+``--hyperfan -2e-1 1``); help texts are shown without the docstrings' Sphinx markup.
 
 Ctrl-C (SIGINT), SIGTERM and SIGHUP stop a command the same way: the signal becomes an
 exception in the running code, so every output being written (:func:`gpulf._atomic.atomic_path`)
@@ -15,6 +21,8 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib
+import os
+import re
 import signal
 import sys
 import threading
@@ -26,8 +34,38 @@ from ..errors import GpulfError
 COMMANDS = ("demo", "filter", "render", "simulate", "plan", "batch", "info")
 
 
+#: A negative number as an option value, also in scientific notation: argparse's own pattern
+#: (``-1``, ``-.5``) takes ``-1e-3`` for an option name and fails with "expected one argument".
+_NEGATIVE_NUMBER = re.compile(r"^-(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?$")
+#: Sphinx markup in docstrings reused as help: ``:func:`~gpulf.x.y``` -> ``y``, ````x```` -> ``x``
+_ROLE = re.compile(r":[a-z]+:`(~?)([^`<]*?)(?:\s*<[^`>]*>)?`")
+_LITERAL = re.compile(r"``([^`]+)``")
+
+
+def plain(text: str) -> str:
+    """``text`` without Sphinx roles and literals (for the terminal)."""
+    text = _ROLE.sub(lambda m: m.group(2).rsplit(".", 1)[-1] if m.group(1) else m.group(2), text)
+    return _LITERAL.sub(r"\1", text)
+
+
+class _HelpFormatter(argparse.HelpFormatter):
+    """argparse's formatter on :func:`plain` text."""
+
+    def _fill_text(self, text, width, indent):
+        return super()._fill_text(plain(text), width, indent)
+
+    def _split_lines(self, text, width):
+        return super()._split_lines(plain(text), width)
+
+
 class _Parser(argparse.ArgumentParser):
-    """argparse with a one-line error message (and exit status 2)."""
+    """argparse with a one-line error message (and exit status 2), negative numbers in any
+    notation as option values, and help without Sphinx markup."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _HelpFormatter)
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = _NEGATIVE_NUMBER
 
     def error(self, message: str):  # noqa: D401 - argparse API
         sys.stderr.write(f"{self.prog}: error: {message} (see {self.prog} --help)\n")
@@ -49,18 +87,21 @@ def _raise_interrupted(signum, frame):  # noqa: ARG001 - signal handler API
 
 @contextlib.contextmanager
 def _termination_as_exception():
-    """Turn SIGTERM and SIGHUP into :class:`Interrupted` while a command runs (main thread
+    """Turn SIGTERM and SIGHUP into :class:`Interrupted` while a command runs, and ignore
+    SIGXFSZ so that a write past the file-size limit (``ulimit -f``) fails with an error
+    (EFBIG) that the writer cleans up after, instead of killing the process (main thread
     only: elsewhere Python cannot install handlers); the previous handlers come back after."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     previous = {}
-    for name in ("SIGTERM", "SIGHUP"):
+    for name, handler in (("SIGTERM", _raise_interrupted), ("SIGHUP", _raise_interrupted),
+                          ("SIGXFSZ", signal.SIG_IGN)):
         sig = getattr(signal, name, None)
         if sig is None:
             continue
         try:
-            previous[sig] = signal.signal(sig, _raise_interrupted)
+            previous[sig] = signal.signal(sig, handler)
         except (OSError, ValueError):
             continue
     try:
@@ -82,8 +123,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Linear volumetric focus for light fields: hyperfan and related 4D filters.",
     )
     parser.add_argument("--version", action="version", version=f"gpulf {_version()}")
-    parser.add_argument("--quiet", "-q", action="store_true", help="no progress output")
-    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    _common_options(parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     for name in COMMANDS:
@@ -94,7 +134,18 @@ def build_parser() -> argparse.ArgumentParser:
                 continue  # a command not built yet is simply not offered
             raise
         mod.add_parser(sub)
+    for command in sub.choices.values():
+        _common_options(command, after_command=True)
     return parser
+
+
+def _common_options(parser: argparse.ArgumentParser, after_command: bool = False) -> None:
+    """``--quiet``/``-q`` and ``--debug``: before the command (defaults False) and after it
+    (no default, so that ``gpulf -q filter ...`` is not undone by the command's parser)."""
+    default = {"default": argparse.SUPPRESS} if after_command else {}
+    parser.add_argument("--quiet", "-q", action="store_true", **default,
+                        help="no progress bars, status or summary lines (results and errors still print)")
+    parser.add_argument("--debug", action="store_true", **default, help="show tracebacks on errors")
 
 
 def _one_line(message: str) -> str:
@@ -104,6 +155,15 @@ def _one_line(message: str) -> str:
     if rest:
         first = f"{first.rstrip().rstrip(':')} (details: rerun with --debug)"
     return first
+
+
+def _system_failure(exc: BaseException) -> str:
+    """One line for an operating-system failure: what failed and on which file."""
+    if isinstance(exc, MemoryError):
+        return f"out of memory{': ' + str(exc) if str(exc) else ''} (see gpulf plan and --memory-limit)"
+    what = exc.strerror or str(exc) or type(exc).__name__
+    names = [n for n in (exc.filename, exc.filename2) if n is not None]
+    return f"{what}: {' -> '.join(map(str, names))}" if names else what
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -129,6 +189,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         signum = getattr(exc, "signum", signal.SIGINT)
         sys.stderr.write(f"gpulf {args.command}: interrupted ({signal.Signals(signum).name})\n")
         return 128 + int(signum)
+    except BrokenPipeError:  # the reader of stdout went away (gpulf info | head): stop quietly
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
+    except (OSError, MemoryError) as exc:  # the system's limits, not a bug: a plain message
+        if args.debug:
+            raise
+        sys.stderr.write(f"gpulf {args.command}: error: {_system_failure(exc)}\n")
+        return 1
     except Exception as exc:  # an unexpected failure still prints one line without --debug
         if args.debug:
             raise

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ._options import add_filter_options, add_method_options
+from ._options import add_filter_options, add_input_options, add_method_options, read_options
 
 
 def add_parser(sub) -> None:
@@ -15,12 +15,14 @@ def add_parser(sub) -> None:
         description="Filter each INPUT (a file or folder gpulf filter reads) with the same filter options, "
                     "on a Dask cluster: a local one (--workers N processes, default the core count) or a "
                     "running scheduler (--scheduler ADDRESS; workers with --resources GPU=1 take GPU jobs). "
-                    "Writes DIR/<name>-<hash>.npz (and .png with --png) and appends one JSON line per input "
-                    "to DIR/manifest.jsonl. A rerun skips inputs done before with the same options. Exit "
-                    "status 1 if any input failed.",
+                    "Writes DIR/<name>-<hash>.npz (and .png with --png), the hash naming the input and every "
+                    "option that shapes the result, so that runs with other options never replace earlier "
+                    "results; appends one JSON line per input to DIR/manifest.jsonl. A rerun skips inputs "
+                    "done before with the same options and unchanged since. Exit status 1 if any input failed.",
     )
     p.add_argument("inputs", nargs="+", metavar="INPUT")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created if missing)")
+    add_input_options(p)
     add_filter_options(p, required=False)
     add_method_options(p, batch=True)
     c = p.add_argument_group("cluster").add_mutually_exclusive_group()
@@ -40,10 +42,11 @@ def run(args: argparse.Namespace) -> int:
     from .. import batch
     from .filter import spec_from_args
 
-    result = batch.run(args.inputs, args.out, spec_from_args(args), workers=args.workers,
-                       scheduler=args.scheduler, png=args.png, force=args.force)
+    spec = spec_from_args(args)
+    result = batch.run(args.inputs, args.out, spec, workers=args.workers, scheduler=args.scheduler,
+                       png=args.png, force=args.force, read_opts=read_options(args, args.inputs))
+    for e in result.failures:  # errors print even with --quiet
+        print(f"gpulf batch: failed: {e['input']}: {e['error']}", file=sys.stderr)
     if not args.quiet:
-        for e in result.failures:
-            print(f"gpulf batch: failed: {e['input']}: {e['error']}", file=sys.stderr)
-    print(result.summary(), file=sys.stderr)
+        print(result.summary(), file=sys.stderr)
     return 1 if result.failed else 0

@@ -3,10 +3,18 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
-from ._options import add_filter_options, add_method_options, passband_from_args
+from ._format import values
+from ._options import (
+    add_filter_options,
+    add_input_options,
+    add_method_options,
+    check_method_options,
+    not_applicable,
+    passband_from_args,
+    read_options,
+)
 
 
 def add_parser(sub) -> None:
@@ -19,6 +27,7 @@ def add_parser(sub) -> None:
     )
     p.add_argument("input", metavar="IN")
     p.add_argument("output", metavar="OUT")
+    add_input_options(p)
     add_filter_options(p, required=False)
     add_method_options(p)
     g = p.add_argument_group("output")
@@ -32,6 +41,7 @@ def spec_from_args(args: argparse.Namespace):
     from ..errors import ParameterError
     from ..pipeline import FilterSpec
 
+    check_method_options(args)
     pb = passband_from_args(args)
     if pb is None and not args.auto:
         raise ParameterError("choose a passband (--hyperfan S1 S2, --plane S, --dualfan S1 S2, --hypercone, --gaussian) or --auto")
@@ -50,7 +60,8 @@ def spec_from_args(args: argparse.Namespace):
     return FilterSpec(
         passband=None if pb is None else pb.to_dict(), auto=auto, fixed=fixed, method=args.method,
         memory_limit=args.memory_limit, taps=keep, backend=args.backend, device=args.device, engine=args.engine,
-        backscatter=args.backscatter, backscatter_sigma=args.backscatter_sigma, clamp=not args.no_clamp,
+        backscatter=args.backscatter, clamp=not args.no_clamp,
+        **({} if args.backscatter_sigma is None else {"backscatter_sigma": args.backscatter_sigma}),
     )
 
 
@@ -58,11 +69,14 @@ def run(args: argparse.Namespace) -> int:
     from ..pipeline import process
 
     spec = spec_from_args(args)
-    record = process(args.input, args.output, spec, view=None if args.view is None else tuple(args.view))
+    if args.view is not None and not args.output.lower().endswith((".png", ".tif", ".tiff")):
+        raise not_applicable("--view", "to an image output (.png, .tif, .tiff): a .npz or .npy holds every view")
+    record = process(args.input, args.output, spec, view=None if args.view is None else tuple(args.view),
+                     read_opts=read_options(args, [args.input]))
     if not args.quiet:
         tuned = record.get("tuned")
         if tuned:
-            print("tuned parameters: " + json.dumps(tuned.get("params", tuned), default=str), file=sys.stderr)
+            print("tuned parameters: " + values(tuned.get("params", tuned)), file=sys.stderr)
         print(f"{record['passband']['kind']} via {record.get('method')} in {record['time_filter_s']:.2f} s "
               f"-> {record['output']}", file=sys.stderr)
     return 0

@@ -8,7 +8,11 @@ Example::
 designs the hyperfan's FIR taps (or loads them from ``--taps`` when that file exists, and
 saves them there otherwise), keeps the largest 5 %, renders view (4, 4) with
 :func:`gpulf.render_slice` and writes an 8-bit sRGB PNG. A one-line summary goes to stderr
-unless ``--quiet``.
+unless ``--quiet``. ``gpulf render scene.npz view.png --view 4 4 --no-filter`` writes the
+input view itself, unfiltered.
+
+The output (and a ``--taps`` file to be saved) is checked before any work: its suffix, its
+folder, and that it is not the input.
 """
 
 from __future__ import annotations
@@ -20,7 +24,15 @@ import time
 
 from .. import progress
 from ..errors import ParameterError
-from ._options import add_filter_options, passband_from_args
+from ._options import add_filter_options, add_input_options, not_applicable, passband_from_args, read_options
+
+#: What ``--no-filter`` leaves out: (flag, attribute) of every option that would filter.
+_FILTER_OPTIONS = (("--hyperfan", "hyperfan"), ("--plane", "plane"), ("--dualfan", "dualfan"),
+                   ("--hypercone", "hypercone"), ("--gaussian", "gaussian"), ("--bw", "bw"),
+                   ("--hypercone-bw", "hypercone_bw"), ("--hypercone-method", "hypercone_method"),
+                   ("--rolloff", "rolloff"), ("--order", "order"), ("--keep", "keep"), ("--pad", "pad"),
+                   ("--taps", "taps"), ("--backend", "backend"), ("--device", "device"))
+_IMAGE_SUFFIXES = (".png", ".tif", ".tiff")
 
 
 def _keep(text: str) -> float | int:
@@ -47,6 +59,9 @@ def add_parser(sub) -> None:
     )
     p.add_argument("input", metavar="IN", help="light field (any format gpulf.io.read reads)")
     p.add_argument("output", metavar="OUT", help="output image (.png, or .tif/.tiff)")
+    p.add_argument("--no-filter", action="store_true",
+                   help="write the input view itself, unfiltered (no passband, FIR or compute option then)")
+    add_input_options(p)
     add_filter_options(p, required=False)
     g = p.add_argument_group("FIR")
     g.add_argument("--view", nargs=2, type=int, metavar=("T", "S"), default=None,
@@ -64,7 +79,6 @@ def add_parser(sub) -> None:
                    help="compute backend (default: $GPULF_BACKEND, else the first usable)")
     g.add_argument("--device", default=None, help="device name substring or index within the backend")
     g.add_argument("--bits", type=int, choices=(8, 16), default=8, help="bits per image sample (default 8)")
-    p.add_argument("--quiet", "-q", action="store_true", default=argparse.SUPPRESS, help="no progress or summary")
     p.set_defaults(run=run)
 
 
@@ -87,8 +101,6 @@ def _taps(args: argparse.Namespace, views: tuple[int, int]):
         return Taps.load(args.taps), f"loaded from {args.taps}"
     if pb is None:
         raise ParameterError("choose a passband (--hyperfan S1 S2, --plane S, ...) or an existing --taps file")
-    if args.pad is not None and len(args.pad) not in (1, 4):
-        raise ParameterError(f"--pad takes 1 or 4 integers (t s v u), got {len(args.pad)}: {args.pad}")
     pad = None if args.pad is None else (args.pad[0] if len(args.pad) == 1 else tuple(args.pad))
     _status(f"designing {pb.describe()} taps ...")
     taps = design(pb, pad=pad, views=views)
@@ -98,15 +110,58 @@ def _taps(args: argparse.Namespace, views: tuple[int, int]):
     return taps, "designed"
 
 
+def _check_outputs(args: argparse.Namespace) -> None:
+    """Before any work: the image suffix, the output and a --taps file to be written."""
+    from .._atomic import check_outputs
+
+    if not args.output.lower().endswith(_IMAGE_SUFFIXES):
+        raise ParameterError(f"output {args.output!r} must end in {', '.join(_IMAGE_SUFFIXES)}")
+    outputs, inputs = [args.output], [args.input]
+    if args.taps is not None:
+        if not args.taps.lower().endswith(".npz"):
+            raise ParameterError(f"--taps {args.taps!r} must end in .npz")
+        (inputs if os.path.exists(args.taps) else outputs).append(args.taps)
+    check_outputs(outputs, inputs)
+
+
+def _read(args: argparse.Namespace):
+    """The light field and the view to write, checked to fit an image."""
+    from .. import _checks, io
+
+    lf = io.read(args.input, **read_options(args, [args.input]))
+    if lf.shape[-1] not in (1, 3):
+        raise ParameterError(f"an image holds 1 or 3 channels, the light field has {lf.shape[-1]}")
+    view = _checks.view_index("view", tuple(args.view), lf.views) if args.view is not None else lf.centre
+    return lf, view
+
+
+def _unfiltered(args: argparse.Namespace) -> int:
+    from .. import io
+
+    for flag, name in _FILTER_OPTIONS:
+        value = getattr(args, name, None)
+        if value is not None and value is not False:  # --plane 0 is given (0 == False)
+            raise not_applicable(flag, "when filtering (without --no-filter)")
+    lf, view = _read(args)
+    io.write_image(args.output, lf.view(*view), bits=args.bits, srgb=True)
+    if not args.quiet:
+        sys.stderr.write(f"gpulf render: view {view}, unfiltered -> {args.output}\n")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
-    from .. import _checks, backends, io
+    from .. import backends, io
     from ..ops import render_slice
 
+    _check_outputs(args)
+    if args.no_filter:
+        return _unfiltered(args)
+    if args.pad is not None and len(args.pad) not in (1, 4):
+        raise ParameterError(f"--pad takes 1 or 4 integers (t s v u), got {len(args.pad)}: {args.pad}")
     be = backends.get(args.backend, args.device)
     _status(f"reading {args.input} ...")
-    lf = io.read(args.input)
+    lf, view = _read(args)
     nt, ns = lf.views
-    view = _checks.view_index("view", tuple(args.view), (nt, ns)) if args.view is not None else lf.centre
     start = time.perf_counter()
     taps, origin = _taps(args, (nt, ns))
     designed = time.perf_counter()
@@ -119,7 +174,7 @@ def run(args: argparse.Namespace) -> int:
     io.write_image(args.output, img, bits=args.bits, srgb=True)
     if progress.enabled():
         sys.stderr.write("\r\033[K")
-    if not getattr(args, "quiet", False):
+    if not args.quiet:
         sys.stderr.write(
             f"gpulf render: view {view}, {len(taps)} of {total} taps ({100.0 * len(taps) / total:.3g} %, {origin}), "
             f"{be.name} on {be.label}: taps {designed - start:.2f} s, render {done - designed:.2f} s -> {args.output}\n"

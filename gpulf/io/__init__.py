@@ -47,7 +47,7 @@ from .views import DEFAULT_PATTERNS, HCI_PATTERN, read_hci, read_views
 __all__ = [
     "read", "write", "read_views", "read_hci", "read_eslf", "read_mat", "read_raw", "read_npz",
     "read_npy", "write_npz", "write_image", "read_image", "read_pfm", "atomic_npy", "weight_path",
-    "srgb_encode", "srgb_decode", "DEFAULT_PATTERNS", "FORMAT_VERSION",
+    "srgb_encode", "srgb_decode", "DEFAULT_PATTERNS", "FORMAT_VERSION", "reader_options",
 ]
 
 
@@ -116,13 +116,32 @@ def read(path: str | os.PathLike, **opts) -> LightField:
         An option the chosen reader does not have (a typo is never ignored).
     """
     p = Path(path)
+    reader = _reader(_existing(p))
+    public = read_raw if reader is _read_manifest else reader  # whose options apply
+    _checks.no_unknown(public.__name__, opts, reader_options(p))
+    return reader(p, **opts)
+
+
+def _existing(p: Path) -> Path:
     if not p.exists():
         raise InputFileNotFoundError(f"no such file or folder: {p}")
-    reader = _reader(p)
-    public = read_raw if reader is _read_manifest else reader  # whose options apply
-    options = set(inspect.signature(public).parameters) - _NOT_OPTIONS[reader]
-    _checks.no_unknown(public.__name__, opts, options)
-    return reader(p, **opts)
+    return p
+
+
+def reader_options(path: str | os.PathLike) -> frozenset[str]:
+    """The option names :func:`read` accepts for ``path``: those of the reader it picks
+    (e.g. ``pattern`` and ``grid`` for a view folder, ``lenslet_size`` for an ESLF image).
+
+    Raises
+    ------
+    InputFileNotFoundError
+        ``path`` does not exist.
+    ParameterError
+        Its format cannot be told from its suffix.
+    """
+    reader = _reader(_existing(Path(path)))
+    public = read_raw if reader is _read_manifest else reader
+    return frozenset(set(inspect.signature(public).parameters) - _NOT_OPTIONS[reader])
 
 
 def write(

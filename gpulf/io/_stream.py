@@ -9,7 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import FormatError, ParameterError, ParameterTypeError, ResourceError
+from .. import _checks
+from ..errors import FormatError, ParameterError, ParameterTypeError
 from ..progress import progress
 from .grid import ViewGrid
 from .npz import atomic_npy, weight_path
@@ -71,18 +72,6 @@ def _target(out, shape: tuple[int, ...], stack: contextlib.ExitStack) -> np.ndar
         return out
     if out is not None:
         return stack.enter_context(atomic_npy(out, shape, np.float32))
-    need = int(np.prod(shape)) * 4
-    have = _physical_memory()
-    if have and need > have:
-        raise ResourceError(
-            f"the light field {shape} needs {need / 2**30:.1f} GiB, more than this machine's "
-            f"{have / 2**30:.1f} GiB of memory: pass out='file.npy' to read it into a memory-mapped file"
-        )
+    _checks.fits_in_memory(f"the light field {shape}", int(np.prod(shape)) * 4,
+                           "pass out='file.npy' to read it into a memory-mapped file")
     return np.empty(shape, np.float32)
-
-
-def _physical_memory() -> int | None:
-    try:
-        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (AttributeError, ValueError, OSError):
-        return None

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from .. import _checks
-from .._atomic import atomic_path
+from .._atomic import atomic_memmap, atomic_path
 from ..errors import (
     FormatError,
     GpulfError,
@@ -221,11 +221,12 @@ def weight_path(path: str | os.PathLike) -> Path:
 def atomic_npy(path: str | os.PathLike, shape, dtype=np.float32) -> Iterator[np.memmap]:
     """Create an ``.npy`` file as a writable memory map that appears at ``path`` only on success.
 
-    The map is created (zero-filled, sparse where the file system allows) in a temporary file
-    beside ``path``; when the ``with`` block ends without an exception it is flushed and
-    renamed onto ``path``; on an exception the temporary file is removed and an existing file
-    at ``path`` is left untouched. The yielded map stays valid after the block (it maps the
-    renamed file).
+    The map is created (zero-filled) in a temporary file beside ``path`` and allocated on disk
+    in full before it is yielded (:func:`gpulf._atomic.atomic_memmap`: a disk too small is an
+    :class:`~gpulf.errors.OutputError` here, never a bus error later); when the ``with`` block
+    ends without an exception it is flushed and renamed onto ``path``; on an exception the
+    temporary file is removed and an existing file at ``path`` is left untouched. The yielded
+    map stays valid after the block (it maps the renamed file).
 
     Parameters
     ----------
@@ -253,10 +254,8 @@ def atomic_npy(path: str | os.PathLike, shape, dtype=np.float32) -> Iterator[np.
         raise ParameterTypeError(f"dtype must be a numpy dtype, got {dtype!r}") from None
     if dt.hasobject:
         raise ParameterError(f"dtype must not hold Python objects, got {dt}")
-    with atomic_path(path, suffix=".npy") as tmp:
-        mm = np.lib.format.open_memmap(tmp, mode="w+", dtype=dt, shape=shape)
+    with atomic_memmap(path, shape, dt) as mm:
         yield mm
-        mm.flush()
 
 
 def read_npy(path: str | os.PathLike, *, mmap: bool = True) -> LightField:
