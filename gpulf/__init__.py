@@ -5,7 +5,7 @@ frequency domain (:mod:`gpulf.reference`, matching the MATLAB Light Field Toolbo
 in the spatial domain as parallel kernels (:mod:`gpulf.backends`: OpenCL, Warp, NumPy).
 
 Layout: a light field is ``lf[t, s, v, u, c]``, float32, linear intensity in [0, 1]; a
-slope ``m`` is the disparity in pixels per camera step. See DESIGN.md and the README.
+slope ``m`` is the disparity in pixels per camera step. See docs/design.md and the README.
 
 Submodules load on first use: ``gpulf.design``, ``gpulf.reference``, ``gpulf.fir``,
 ``gpulf.io``, ``gpulf.simulate``, ``gpulf.metrics``, ``gpulf.geometry``, ...

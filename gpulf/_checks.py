@@ -17,7 +17,7 @@ import numpy as np
 from .errors import DataError, ParameterError, ParameterTypeError, ResourceError
 
 #: Default threshold below which a filtered weight marks an output sample invalid
-#: (DESIGN.md: 10 * eps(float32), the toolbox's ``MinWeight``).
+#: (docs/design.md: 10 * eps(float32), the toolbox's ``MinWeight``).
 MIN_WEIGHT = float(10 * np.finfo(np.float32).eps)
 #: Largest sample magnitude the filters use. A larger (finite) sample is treated like a
 #: non-finite one: weight 0. Beyond it float32 sums over a light field (an FFT over up to

@@ -1,7 +1,7 @@
 """Passband design: every frequency-domain shape of the paper, in one place.
 
 All builders return the magnitude response ``H`` in FFT order (``ifftshift`` applied), shape
-``(Nt, Ns, Nv, Nu)``, so that ``ifftn(fftn(x) * H)`` filters, following DESIGN.md:
+``(Nt, Ns, Nv, Nu)``, so that ``ifftn(fftn(x) * H)`` filters, following docs/design.md:
 
 - normalized frequency per dimension ``f = arange(N)/N - (1 - (N % 2)/N)/2`` cycles/sample,
   scaled by ``aspect``;
@@ -21,7 +21,7 @@ dimension (the symmetry step then mirrors them), evaluated inside the extended b
 The builders are broadcast per axis: no ``4 x N`` coordinate matrix is ever formed, only a
 few arrays of the output's size.
 
-Slopes follow DESIGN.md: a Lambertian point at slope ``m`` (pixels per camera step) has its
+Slopes follow docs/design.md: a Lambertian point at slope ``m`` (pixels per camera step) has its
 spectrum on ``Omega_s + m Omega_u = 0, Omega_t + m Omega_v = 0``. A fan between ``slope1``
 and ``slope2`` with ``slope1 > slope2`` is built with the two swapped, as the toolbox does.
 """

@@ -5,7 +5,7 @@ A passband ``H`` designed at a padded size ``P`` has the centred impulse respons
 
     out[t0, s0, v, u] = sum_i w_i lf[t0 + dt_i, s0 + ds_i, v + dv_i, u + du_i]
 
-with offsets ``d_i = -k`` and weights ``w_i = h[k]`` (DESIGN.md section 3). :func:`design`
+with offsets ``d_i = -k`` and weights ``w_i = h[k]`` (docs/design.md). :func:`design`
 crops ``h`` to a support and returns :class:`Taps`; :meth:`Taps.keep` keeps the largest
 magnitudes (the paper finds < 5 % suffices).
 """

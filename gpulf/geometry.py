@@ -1,7 +1,7 @@
 """Depth and slope: the camera geometry behind a slope (paper eq. 1, in pixel units).
 
 A Lambertian point at distance ``z`` from the camera plane appears in view ``s`` at
-``u = u0 + m (s - sc)`` (DESIGN.md). For cameras a distance ``spacing`` apart, an image plane
+``u = u0 + m (s - sc)`` (docs/design.md). For cameras a distance ``spacing`` apart, an image plane
 (or lenslet-to-main-lens plane) at ``focal`` behind the camera plane, pixels of size
 ``pitch``, and a light field rectified so that the plane at ``focus_depth`` has slope 0,
 

@@ -1,4 +1,4 @@
-"""Image quality metrics (DESIGN.md section 5): PSNR, SSIM, M-SVD, CNR, linear-filter scores.
+"""Image quality metrics (docs/design.md): PSNR, SSIM, M-SVD, CNR, linear-filter scores.
 
 All metrics take linear images in [0, 1] (data range 1) and compute in float64. Images are
 ``(H, W)`` or ``(H, W, C)``; a colour metric is the mean of the per-channel values. The
@@ -288,7 +288,7 @@ def linear_filter_scores(
     clean, noise : array_like, same shape
         The noiseless input and a noise field (e.g. ``observed - clean``).
     view : bool
-        Score a 4D/5D output on its central view (DESIGN.md: metrics on the central view);
+        Score a 4D/5D output on its central view (docs/design.md: metrics on the central view);
         2D/3D outputs are scored as they are.
 
     Returns

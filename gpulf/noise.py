@@ -1,7 +1,7 @@
 """Noise level of a light field, estimated from the data alone.
 
 A Lambertian scene whose slopes lie in ``[m1, m2]`` has its 4D spectrum on the planes
-``(Omega_t, Omega_s) = -m (Omega_v, Omega_u)`` (DESIGN.md), so every frequency far from all
+``(Omega_t, Omega_s) = -m (Omega_v, Omega_u)`` (docs/design.md), so every frequency far from all
 of those planes holds noise only. :func:`estimate` keeps exactly those frequencies (the
 complement of the union of planes, a superset of the hyperfan's stopband), transforms them
 back, and measures the noise there:

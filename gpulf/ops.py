@@ -1,6 +1,6 @@
 """Spatial-domain filtering on any backend: slice, full 4D output, shift-and-sum.
 
-All three are normalised (DESIGN.md): with a per-sample weight ``W`` (default 1, and 0 for
+All three are normalised (docs/design.md): with a per-sample weight ``W`` (default 1, and 0 for
 every non-finite sample), the sums of ``w_i W x`` and of ``w_i W`` over the in-bounds taps
 are divided; where the weight sum is at most ``min_weight`` the output is 0 and the returned
 weight 0 (invalid). The result does not depend on the backend beyond float32 round-off

@@ -10,7 +10,7 @@ This is the oracle every other path in gpulf is checked against.
 - :func:`shift_sum` is planar refocus by shifting and averaging the views (the toolbox's
   ``LFFiltShiftSum``), bilinear and normalised.
 
-Filtering is *normalised* (DESIGN.md): with a per-sample weight ``w`` (default 1, and 0 for
+Filtering is *normalised* (docs/design.md): with a per-sample weight ``w`` (default 1, and 0 for
 every non-finite sample, so a NaN never spreads), each colour channel of ``w * lf`` and ``w``
 itself are filtered, and the output is their ratio. Where the filtered weight is at most
 ``min_weight`` the output is 0 and the returned weight is 0: the sample is invalid.
@@ -337,7 +337,7 @@ def shift_sum(
     weight : array_like (Nt, Ns, Nv, Nu), optional
     extrapolate : {"none", "nearest"}
         Samples falling outside a view: ``none`` gives them weight 0 (the normalised
-        convolution of DESIGN.md); ``nearest`` clamps to the view's edge (the toolbox).
+        convolution of docs/design.md); ``nearest`` clamps to the view's edge (the toolbox).
     clamp : bool
         Clip the output to [0, 1].
     return_weight : bool

@@ -1,7 +1,7 @@
 """Synthetic light fields: declarative scenes, exact subpixel rendering, camera effects.
 
 A scene (a dict, or a TOML file) describes the camera grid, a stack of layers from back to
-front and an ordered list of effects (DESIGN.md section 4; the paper's Sections 6-7)::
+front and an ordered list of effects (docs/design.md; the paper's Sections 6-7)::
 
     name = "example"
     seed = 0                       # default render seed: drives the effects' noise only
@@ -34,7 +34,7 @@ an affine warp (a tilted plane) keeps each sinusoid separable in ``(v, u)``, so 
 one matrix product. A checkerboard is its band-limited (truncated, Lanczos-weighted) Fourier
 series; particles and extents are anti-aliased edges at exact subpixel positions.
 
-Slopes follow DESIGN.md: a point at slope ``m`` appears at ``u = u0 + m (s - sc)``,
+Slopes follow docs/design.md: a point at slope ``m`` appears at ``u = u0 + m (s - sc)``,
 ``v = v0 + m (t - tc)``, ``sc = (Ns-1)/2``, ``tc = (Nt-1)/2``; ``(v0, u0)`` are a layer's own
 coordinates, those it has in a (virtual) view at the grid centre. Larger slopes are farther
 away (:mod:`gpulf.geometry`).

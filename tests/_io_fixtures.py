@@ -6,19 +6,10 @@ import struct
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from gpulf.io.png import encode_png
 
-#: ../shared/data relative to the project root (DESIGN: tests skip when it is absent)
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-
-
-def data_folder(name: str) -> Path:
-    folder = DATA / name
-    if not folder.is_dir():
-        pytest.skip(f"real data folder {folder} is absent (shared/data is not checked out here)")
-    return folder
+from ._data import data_folder  # noqa: F401  (re-exported for test_io)
 
 
 def view_codes(nt: int, ns: int, h: int = 3, w: int = 4) -> np.ndarray:

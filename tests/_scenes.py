@@ -1,11 +1,6 @@
-"""Scenes and data locations several test files share."""
+"""Scenes several test files share."""
 
 from __future__ import annotations
-
-from pathlib import Path
-
-#: The shared real light fields and toolbox vectors (tests skip when absent).
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 #: A textured scene with depth edges: three planes at slopes 1.4, 0.7 and 0, one partly
 #: occluding the others, 9x9 views of 64x64 pixels, no effects.

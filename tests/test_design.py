@@ -1,7 +1,7 @@
 """gpulf.design: passbands against an independent point-by-point oracle and analytic values.
 
 The toolbox's own numbers are checked in test_toolbox_vectors.py; here every formula of
-DESIGN.md section 2 is re-evaluated one frequency point at a time with plain Python math.
+docs/design.md is re-evaluated one frequency point at a time with plain Python math.
 """
 
 from __future__ import annotations
@@ -178,6 +178,37 @@ def test_aliased_extends_passband():
     plain = design.hyperfan(shape, 0, 2, 0.05)
     ali = design.hyperfan(shape, 0, 2, 0.05, aliased=True, extent=(2, 2, 1, 1), window=True)
     assert (ali >= plain - 1e-7).all() and ali.sum() > plain.sum()
+
+
+def aliased_oracle(shape, d2fn, bw, extent, window):
+    """The aliased passband point by point: the least d2 over the integer tiles P + k,
+    k = 0 .. ceil(extent / 2) per axis, inside the box |P + k| <= extent / 2 or, with
+    window, anywhere with each axis' squared excess beyond the box added."""
+    box = [e / 2 for e in extent]
+    tiles = [range(math.ceil(b) + 1) for b in box]
+
+    def d2(*p):
+        best = math.inf
+        for k in itertools.product(*tiles):
+            q = [x + ki for x, ki in zip(p, k)]
+            excess = [max(abs(x) - b, 0.0) for x, b in zip(q, box)]
+            if window:
+                best = min(best, d2fn(*q) + sum(e * e for e in excess))
+            elif not any(excess):
+                best = min(best, d2fn(*q))
+        return best
+
+    return oracle(shape, d2, bw)
+
+
+@pytest.mark.parametrize("window", [False, True])
+def test_aliased_passband_matches_oracle(window):
+    """Section 5.2: a plane beyond the Nyquist box (slope 1.5), tiles of extent (1, 2, 2, 3)."""
+    shape, m, bw, extent = (3, 4, 5, 6), 1.5, 0.08, (1, 2, 2, 3)
+    ref = aliased_oracle(shape, lambda t, s, v, u: (t + m * v) ** 2 + (s + m * u) ** 2, bw, extent, window)
+    got = design.plane(shape, m, bw, aliased=True, extent=extent, window=window, precision="double")
+    np.testing.assert_allclose(got, ref, atol=1e-12)
+    assert (got > design.plane(shape, m, bw, precision="double") + 1e-3).any()  # the tiles do pass more
 
 
 def test_combine_and_selectivity():

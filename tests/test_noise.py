@@ -10,7 +10,8 @@ import pytest
 from gpulf import LightField, noise, simulate
 from gpulf.errors import ParameterError, ParameterTypeError
 
-from ._scenes import DATA, THREE_PLANES
+from ._data import data_folder
+from ._scenes import THREE_PLANES
 
 SCENE = THREE_PLANES
 
@@ -130,11 +131,10 @@ def test_bad_inputs_name_the_parameter(clean):
         noise.estimate(y[0, 0])
 
 
-@pytest.mark.skipif(not (DATA / "hci-antinous").is_dir(), reason="shared/data/hci-antinous not present")
 def test_real_light_field_with_added_noise():
     from gpulf import io
 
-    lf = io.read_hci(DATA / "hci-antinous")
+    lf = io.read_hci(data_folder("hci-antinous"))
     x = lf.data[:, :, 192:320, 192:320, 1:2].astype(np.float64)  # 128x128 crop, green
     base = noise.estimate(x.astype(np.float32)).sigma[0]  # rendering + 8-bit noise, about 0.002
     for sigma in (0.05, 0.2):

@@ -4,18 +4,35 @@ byte for byte, and no partial file under the output's name.
 Every writer goes through :func:`gpulf._atomic.atomic_path` (a temporary ``.NAME.*.part``
 file beside the target, renamed onto it when complete). The CLI turns SIGTERM and SIGHUP
 into an exception, as Ctrl-C is, so the temporary file is removed too; only SIGKILL (which
-no process can catch) may leave a ``.part`` file, never a damaged output.
+no process can catch) may leave a ``.part`` file, never a damaged output, and the next
+write to the same target removes it.
 
 The kill lands while the output is being written: the test waits for the temporary file to
 appear, then signals after a few different delays.
+
+Fault injection, every command and output format, as a user meets them:
+
+- a full disk: a real, tiny tmpfs mounted in a private mount namespace
+  (``unshare --user --map-root-user --mount``, or ``unshare --mount`` as root), filled up;
+  the memory-mapped ``.npy`` output used to die there of SIGBUS;
+- a read-only folder: the same tmpfs remounted read-only (which stops root too);
+- the file-size limit (``RLIMIT_FSIZE``, ``ulimit -f``): needs no privilege at all.
+
+Each must give exit status 1, one plain line naming the output and the system's reason, the
+old output byte for byte and no temporary file. Where no mount namespace can be made the
+tmpfs tests skip, or with ``GPULF_REQUIRE_FAULT_INJECTION`` set (CI) fail.
 """
 
 from __future__ import annotations
 
+import functools
+import json
 import os
+import resource
 import signal
 import subprocess
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -96,8 +113,12 @@ def test_killed_while_writing_keeps_the_old_output(tmp_path, big_input, name, si
             assert sent and rc != 0, f"the command ended with {rc} without writing its output: {err}"
             if sig == signal.SIGKILL:
                 assert rc == -signal.SIGKILL
-                for p in left:  # SIGKILL cannot be caught: the temporary file may stay, never the target
-                    p.unlink()
+                # SIGKILL cannot be caught: the temporary file may stay, never the target; the
+                # next write to the target removes it (its process is gone)
+                if left:
+                    subprocess.run([sys.executable, "-m", "gpulf", "-q", *ARGV[name](big_input)], cwd=tmp_path,
+                                   check=True, capture_output=True)
+                    assert _parts(tmp_path, name) == [] and _complete(target)
             else:
                 assert rc == 128 + sig, (rc, err)
                 assert "Traceback" not in err and err.strip().splitlines() == [err.strip()], err
@@ -145,3 +166,170 @@ def test_sigterm_in_process_cleans_up_and_restores_the_handler(tmp_path, capsys)
                 time.sleep(1)  # the handler raises before this returns
     assert signal.getsignal(signal.SIGTERM) is before
     assert target.read_bytes() == OLD and [p.name for p in tmp_path.iterdir()] == ["x.bin"]
+
+
+# =========================================================================================
+# fault injection: full disk, read-only folder, file-size limit
+# =========================================================================================
+REQUIRE_FAULTS = os.environ.get("GPULF_REQUIRE_FAULT_INJECTION", "") not in ("", "0")
+#: env of the commands under test: the NumPy kernels, so that no OpenCL compiler writes its
+#: cache (PoCL's LLVM aborts on a write past the file-size limit) and no GPU is probed
+ENV = {**os.environ, "GPULF_BACKEND": "numpy", "PYTHONUNBUFFERED": "1"}
+
+DRIVER = textwrap.dedent("""
+    # runs inside a private mount namespace: mount a tmpfs, fill it, run one gpulf command
+    import json, os, subprocess, sys
+    spec = json.load(open(sys.argv[1]))
+    fs = spec["fs"]
+    subprocess.run(["mount", "-t", "tmpfs", "-o", "size=" + spec["size"], "tmpfs", fs], check=True)
+    for name, hexdata in spec["old"].items():
+        with open(os.path.join(fs, name), "wb") as f:
+            f.write(bytes.fromhex(hexdata))
+    if spec["free"] is not None:
+        fd = os.open(os.path.join(fs, "filler"), os.O_WRONLY | os.O_CREAT)
+        try:
+            while True:
+                os.write(fd, bytes(1 << 16))
+        except OSError:
+            pass
+        os.ftruncate(fd, max(0, os.fstat(fd).st_size - spec["free"]))
+        os.close(fd)
+    if spec["readonly"]:
+        subprocess.run(["mount", "-o", "remount,ro", fs], check=True)
+    p = subprocess.run([sys.executable, "-m", "gpulf", *spec["argv"]], capture_output=True, text=True,
+                       cwd=spec["cwd"], env=spec["env"])
+    kept = {n: open(os.path.join(fs, n), "rb").read().hex() == h for n, h in spec["old"].items()}
+    listing = sorted(os.path.relpath(os.path.join(d, f), fs) for d, _, fl in os.walk(fs) for f in fl)
+    json.dump({"rc": p.returncode, "stderr": p.stderr, "listing": listing, "kept": kept}, open(spec["result"], "w"))
+""")
+
+
+@functools.lru_cache(maxsize=None)
+def _namespace() -> tuple[str, ...] | None:
+    """The command prefix that gives a private mount namespace where tmpfs can be mounted."""
+    probe = "d=$(mktemp -d) && mount -t tmpfs -o size=64k tmpfs \"$d\" && umount \"$d\"; rc=$?; rmdir \"$d\"; exit $rc"
+    for prefix in (("unshare", "--user", "--map-root-user", "--mount"), ("unshare", "--mount")):
+        try:
+            if subprocess.run([*prefix, "sh", "-c", probe], capture_output=True, timeout=30).returncode == 0:
+                return prefix
+        except (OSError, subprocess.SubprocessError):
+            continue
+    return None
+
+
+def _on_tiny_fs(tmp_path: Path, argv: list[str], *, free: int | None, readonly: bool = False,
+                old: dict[str, bytes] | None = None, size: str = "4m") -> dict:
+    """Run ``gpulf argv`` with ``{fs}`` a fresh tmpfs of ``size``, filled to ``free`` bytes."""
+    prefix = _namespace()
+    if prefix is None:
+        reason = "no private mount namespace here (unshare, user namespaces or root needed) for a tiny tmpfs"
+        if REQUIRE_FAULTS:
+            pytest.fail(f"GPULF_REQUIRE_FAULT_INJECTION is set, but {reason}", pytrace=False)
+        pytest.skip(reason)
+    fs = tmp_path / "fs"
+    fs.mkdir()
+    spec = {"fs": str(fs), "size": size, "free": free, "readonly": readonly, "cwd": str(tmp_path),
+            "old": {k: v.hex() for k, v in (old or {}).items()}, "argv": [a.format(fs=fs) for a in argv],
+            "result": str(tmp_path / "result.json"), "env": ENV}
+    (tmp_path / "spec.json").write_text(json.dumps(spec))
+    (tmp_path / "driver.py").write_text(DRIVER)
+    subprocess.run([*prefix, sys.executable, str(tmp_path / "driver.py"), str(tmp_path / "spec.json")],
+                   check=True, timeout=300)
+    return json.loads((tmp_path / "result.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def small_input(tmp_path_factory):
+    """9x9x64x64x1 float32 (1.3 MB): every filtered output of it is larger than 64 KiB."""
+    path = tmp_path_factory.mktemp("small") / "in.npz"
+    io.write(path, np.random.default_rng(2).random((9, 9, 64, 64, 1)).astype(np.float32))
+    return path
+
+
+#: case -> (argv with {inp} and {fs}, the output it writes (relative to {fs}), the space left
+#: on the full disk: 64 KiB for the outputs larger than that (the .npy header fits, its
+#: samples do not: that was SIGBUS), none for the small ones)
+KIB64 = 64 * 1024
+WRITERS = {
+    "filter-npz": (["filter", "{inp}", "{fs}/out.npz", "--plane", "0", "--method", "frequency"], "out.npz", KIB64),
+    "filter-npy-hybrid": (["filter", "{inp}", "{fs}/out.npy", "--plane", "0", "--method", "hybrid",
+                           "--memory-limit", "60MB"], "out.npy", KIB64),
+    "filter-npy-auto": (["filter", "{inp}", "{fs}/out.npy", "--plane", "0"], "out.npy", KIB64),
+    "filter-png": (["filter", "{inp}", "{fs}/out.png", "--plane", "0", "--method", "frequency"], "out.png", 0),
+    "filter-tif": (["filter", "{inp}", "{fs}/out.tif", "--plane", "0", "--method", "frequency"], "out.tif", 0),
+    "render-png": (["render", "{inp}", "{fs}/out.png", "--plane", "0", "--backend", "numpy"], "out.png", 0),
+    "render-taps": (["render", "{inp}", "out.png", "--plane", "0", "--backend", "numpy", "--taps", "{fs}/taps.npz"],
+                    "taps.npz", 0),
+    "render-unfiltered": (["render", "{inp}", "{fs}/out.tif", "--no-filter"], "out.tif", 0),
+    "simulate": (["simulate", "demo", "{fs}/out.npz"], "out.npz", KIB64),
+}
+
+
+def _argv(case: str, inp: Path) -> list[str]:
+    return [a.replace("{inp}", str(inp)) for a in WRITERS[case][0]]
+
+
+def _one_plain_line(res: dict, reason: str) -> str:
+    err = res["stderr"].strip()
+    assert res["rc"] == 1, res
+    assert len(err.splitlines()) == 1 and reason in err, err
+    assert "internal error" not in err and "Traceback" not in err, err
+    return err
+
+
+@pytest.mark.parametrize("case", list(WRITERS))
+def test_full_disk_every_writer_fails_cleanly(tmp_path, small_input, case):
+    """The disk fills up while the output is written: one line, the old output intact, nothing
+    else left on the disk."""
+    argv, target, free = _argv(case, small_input), *WRITERS[case][1:]
+    old = {} if case == "render-taps" else {target: OLD}  # an existing --taps file is read, not written
+    res = _on_tiny_fs(tmp_path, argv, free=free, old=old)
+    err = _one_plain_line(res, "No space left on device")
+    assert "cannot write" in err and target in err, err
+    assert res["kept"] == {n: True for n in old} and res["listing"] == sorted([*old, "filler"]), res
+
+
+def test_full_disk_batch_and_demo(tmp_path, small_input):
+    """The commands that write several files: nothing partial, exit status 1, no traceback."""
+    res = _on_tiny_fs(tmp_path, ["batch", str(small_input), "--out", "{fs}/b", "--plane", "0",
+                                 "--method", "frequency", "--workers", "1", "--png"], free=0)
+    assert res["rc"] == 1 and "Traceback" not in res["stderr"] and "No space left" in res["stderr"], res
+    assert [n for n in res["listing"] if ".part" in n] == [], res
+    assert all(n == "filler" or n == "b/manifest.jsonl" for n in res["listing"]), res
+
+
+@pytest.mark.parametrize("case", ["filter-npz", "filter-npy-hybrid", "render-png", "simulate"])
+def test_read_only_folder_is_refused_before_any_work(tmp_path, small_input, case):
+    argv, target = _argv(case, small_input), WRITERS[case][1]
+    res = _on_tiny_fs(tmp_path, argv, free=None, readonly=True, old={target: OLD})
+    err = _one_plain_line(res, "Read-only file system")
+    assert target in err and res["kept"] == {target: True} and res["listing"] == [target], res
+
+
+def test_read_only_batch_folder(tmp_path, small_input):
+    res = _on_tiny_fs(tmp_path, ["batch", str(small_input), "--out", "{fs}", "--plane", "0"], free=None,
+                      readonly=True)
+    _one_plain_line(res, "Read-only file system")
+    assert res["listing"] == [], res
+
+
+def _limit_file_size(nbytes: int):
+    def set_limit():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (nbytes, nbytes))
+
+    return set_limit
+
+
+@pytest.mark.parametrize("case", [c for c, (_, _, free) in WRITERS.items() if free])
+def test_file_size_limit_every_writer_fails_cleanly(tmp_path, small_input, case):
+    """``ulimit -f 64`` against the outputs larger than 64 KiB: the write fails with EFBIG
+    (Python ignores SIGXFSZ); no privilege needed."""
+    argv, target = _argv(case, small_input), WRITERS[case][1]
+    fs = tmp_path / "fs"
+    fs.mkdir()
+    (fs / target).write_bytes(OLD)
+    p = subprocess.run([sys.executable, "-m", "gpulf", *[a.format(fs=fs) for a in argv]], capture_output=True,
+                       text=True, cwd=tmp_path, env=ENV, preexec_fn=_limit_file_size(64 * 1024), timeout=300)
+    err = _one_plain_line({"rc": p.returncode, "stderr": p.stderr}, "File too large")
+    assert "cannot write" in err and target in err, err
+    assert (fs / target).read_bytes() == OLD and sorted(q.name for q in fs.iterdir()) == [target]

@@ -7,17 +7,29 @@ to 1e-5 absolute, filtered outputs (LFFilt4DFFT, LFFiltShiftSum) to 1e-4.
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from gpulf import design, reference
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "lftoolbox"
-CASES = sorted(DATA.glob("*.npz")) if DATA.is_dir() else []
+from ._data import DATA, REQUIRED
 
-pytestmark = pytest.mark.skipif(not CASES, reason=f"toolbox reference vectors not found at {DATA}")
+VECTORS = DATA / "lftoolbox"
+CASES = sorted(VECTORS.glob("*.npz")) if VECTORS.is_dir() else []
+#: Every case the toolbox computed (../shared/data/lftoolbox): a vector file that goes missing
+#: fails test_every_case_is_covered instead of shrinking the coverage without a sound.
+EXPECTED = {
+    "passband": ["dualfan_5x7x12x10", "dualfan_6x6x9x13", "fan2d_7x12", "hypercone_direct_6x6x9x13",
+                 "hypercone_rot_5x7x12x10", "hyperfan_aliased_5x5x8x8", "hyperfan_butter_5x7x12x10",
+                 "hyperfan_demo_5x7x12x10", "hyperfan_hcbw_6x6x9x13", "line2d_9x8", "plane_5x7x12x10",
+                 "plane_double_5x7x12x10", "plane_neg_6x6x9x13", "plane_window_6x6x9x13"],
+    "filt": ["filt_hypercone_weighted_6x6x9x13", "filt_hyperfan_rgb_5x7x12x10", "filt_plane_padded_5x7x12x10"],
+    "shiftsum": ["shiftsum_5x7x12x10"],
+}
+
+# without the vectors every test here skips, or with GPULF_REQUIRE_DATA (CI) fails
+pytestmark = pytest.mark.skipif(not CASES and not REQUIRED, reason=f"toolbox reference vectors not found at {VECTORS}")
 
 # toolbox FiltOptions field -> gpulf option
 OPTION_NAMES = {
@@ -71,7 +83,10 @@ SHIFTSUMS = [p for p in CASES if load(p)[0]["op"] == "shiftsum"]
 
 
 def test_every_case_is_covered():
-    assert len(PASSBANDS) + len(FILTERS) + len(SHIFTSUMS) == len(CASES)
+    """The vectors found are exactly the expected ones, each kind tested by its own test."""
+    found = {"passband": ids(PASSBANDS), "filt": ids(FILTERS), "shiftsum": ids(SHIFTSUMS)}
+    assert found == EXPECTED, f"toolbox vectors in {VECTORS} differ from the expected cases"
+    assert sorted(ids(CASES)) == sorted(n for names in EXPECTED.values() for n in names)
 
 
 @pytest.mark.parametrize("path", PASSBANDS, ids=ids(PASSBANDS))

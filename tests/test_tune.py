@@ -11,7 +11,8 @@ import pytest
 from gpulf import design, noise, reference, simulate, tune
 from gpulf.errors import ParameterError, ParameterTypeError
 
-from ._scenes import DATA, THREE_PLANES
+from ._data import data_folder
+from ._scenes import THREE_PLANES
 
 SCENE = THREE_PLANES
 SIGMA = 0.1
@@ -190,11 +191,10 @@ def test_pure_noise_has_low_slope_confidence():
     assert tune.estimate_slopes(y.astype(np.float32), sigma=0.1).confidence < 0.2
 
 
-@pytest.mark.skipif(not (DATA / "hci-antinous").is_dir(), reason="shared/data/hci-antinous not present")
 def test_hci_slopes_match_ground_truth_with_gpulf_sign():
     from gpulf import io
 
-    lf = io.read_hci(DATA / "hci-antinous")
+    lf = io.read_hci(data_folder("hci-antinous"))
     crop = (slice(None), slice(None), slice(192, 320), slice(192, 320))
     est = tune.estimate_slopes(lf.data[crop])
     gt = lf.meta["slopes"][crop[2:]]  # = -disparity

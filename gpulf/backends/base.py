@@ -4,7 +4,7 @@ A backend does one thing: it evaluates planned sums on its device. Everything el
 here, once: checking the arguments, preparing the input (non-finite samples get weight 0,
 :func:`gpulf.reference.prepare`), dropping taps that can never land in bounds, chunking the
 output views, the index-range checks, and dividing the sums (the normalised convolution of
-DESIGN.md, :func:`normalise`).
+docs/design.md, :func:`normalise`).
 
 Gather sums
 -----------

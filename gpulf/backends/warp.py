@@ -13,7 +13,8 @@ a whole may be larger.
 
 Importing this module initialises nothing; the first :meth:`WarpBackend.devices` call
 initialises Warp, lowering its log level to warnings if it was left at the default, so
-that a library call prints nothing on stdout.
+that a library call prints nothing on stdout, and dropping the notice Warp's native code
+prints on machines without a CUDA driver (:mod:`gpulf._stderr`; other messages pass).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from .._stderr import native_stderr_without
 from ..errors import BackendError, missing_extra
 from . import tiles
 from .base import INT32_MAX, GatherJob, KernelBackend, ShiftJob
@@ -43,6 +45,9 @@ _OPTIONS = {"fuse_fp": False, "enable_backward": False}
 _TILED_OPTIONS = {"fuse_fp": True, "enable_backward": False, "max_unroll": 64}
 #: CPU tiled launches run one logical thread per work-item as cooperative fibers.
 _CPU_BLOCKS = threading.Lock()
+#: What Warp's native code prints at initialisation on a machine without a GPU, where its CPU
+#: device works all the same: dropped (any other output of the initialisation is shown).
+_NO_CUDA_NOTICE = r"Warp CUDA warning: Could not find or load the NVIDIA CUDA driver"
 
 
 def _require() -> None:
@@ -381,7 +386,8 @@ class WarpBackend(KernelBackend):
         if wp.config.log_level == wp.LOG_INFO:
             wp.config.log_level = wp.LOG_WARNING
         try:
-            wp.init()
+            with native_stderr_without(_NO_CUDA_NOTICE):
+                wp.init()
             found = [(f"{d.alias} ({d.name})", d.alias) for d in wp.get_cuda_devices()]
             if wp.is_cpu_available():
                 found.append(("cpu", "cpu"))

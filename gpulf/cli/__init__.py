@@ -87,21 +87,19 @@ def _raise_interrupted(signum, frame):  # noqa: ARG001 - signal handler API
 
 @contextlib.contextmanager
 def _termination_as_exception():
-    """Turn SIGTERM and SIGHUP into :class:`Interrupted` while a command runs, and ignore
-    SIGXFSZ so that a write past the file-size limit (``ulimit -f``) fails with an error
-    (EFBIG) that the writer cleans up after, instead of killing the process (main thread
-    only: elsewhere Python cannot install handlers); the previous handlers come back after."""
+    """Turn SIGTERM and SIGHUP into :class:`Interrupted` while a command runs (main thread
+    only: elsewhere Python cannot install handlers); the previous handlers come back after.
+    (SIGXFSZ needs nothing: Python ignores it, so a write past ``ulimit -f`` fails with EFBIG.)"""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     previous = {}
-    for name, handler in (("SIGTERM", _raise_interrupted), ("SIGHUP", _raise_interrupted),
-                          ("SIGXFSZ", signal.SIG_IGN)):
+    for name in ("SIGTERM", "SIGHUP"):
         sig = getattr(signal, name, None)
         if sig is None:
             continue
         try:
-            previous[sig] = signal.signal(sig, handler)
+            previous[sig] = signal.signal(sig, _raise_interrupted)
         except (OSError, ValueError):
             continue
     try:

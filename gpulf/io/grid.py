@@ -135,7 +135,8 @@ def find_grid(
         if found:
             return _build(found, kind, pat, folder, grid)
     tried = ", ".join(repr(p) for p in candidates)
-    raise FormatError(f"no file in {folder} matches the view pattern(s) {tried}; pass pattern=")
+    raise FormatError(f"no file in {folder} matches the view pattern(s) {tried}; give the pattern of its "
+                      "file names: pattern= (on the command line --pattern), e.g. 'cam_{t}_{s}.png'")
 
 
 def _build(found, kind: str, pattern: str, where, grid) -> ViewGrid:
