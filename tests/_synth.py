@@ -46,3 +46,37 @@ def projection_db(x: np.ndarray, y: np.ndarray, crop: int = 8) -> float:
     mu = x.mean()
     xm, ym = (x - mu)[c], (y - mu)[c]
     return float(10 * np.log10((xm * ym).sum() / (xm * xm).sum()))
+
+
+def shift_sum_oracle(lf, slope, weight=None, extrapolate: str = "none"):
+    """Shift-and-sum by scipy.ndimage, independent of gpulf: each view sampled bilinearly at
+    ``(v + m_v (t - tc), u + m_u (s - sc))`` (``map_coordinates``, order 1), ``w x`` and ``w``
+    summed over the views and divided; a neighbour outside the view counts 0 (``none``:
+    ``grid-constant`` mode) or the position is clamped to the edge (``nearest``). Non-finite
+    samples (and those beyond 1e15) get weight 0; where the summed weight is at most
+    10 eps(float32) the output is 0. Returns (img (Nv, Nu, C) float64, weight (Nv, Nu))."""
+    from scipy import ndimage
+
+    x = np.asarray(lf, dtype=np.float64)
+    x = x[..., None] if x.ndim == 4 else x
+    nt, ns, nv, nu, nc = x.shape
+    mv, mu = (slope, slope) if np.ndim(slope) == 0 else slope
+    w = np.ones((nt, ns, nv, nu)) if weight is None else np.asarray(weight, dtype=np.float64).copy()
+    bad = ~(np.isfinite(x) & (np.abs(x) <= 1e15)).all(axis=-1)
+    w[bad] = 0
+    x = np.where(np.isfinite(x) & (np.abs(x) <= 1e15), x, 0) * w[..., None]
+    acc, wacc = np.zeros((nv, nu, nc)), np.zeros((nv, nu))
+    vv, uu = np.meshgrid(np.arange(nv, dtype=np.float64), np.arange(nu, dtype=np.float64), indexing="ij")
+    mode = "nearest" if extrapolate == "nearest" else "grid-constant"
+    for t in range(nt):
+        for s in range(ns):
+            pv, pu = vv + mv * (t - (nt - 1) / 2), uu + mu * (s - (ns - 1) / 2)
+            if extrapolate == "nearest":
+                pv, pu = np.clip(pv, 0, nv - 1), np.clip(pu, 0, nu - 1)
+            coords = np.stack([pv, pu])
+            wacc += ndimage.map_coordinates(w[t, s], coords, order=1, mode=mode, cval=0.0)
+            for c in range(nc):
+                acc[..., c] += ndimage.map_coordinates(x[t, s, ..., c], coords, order=1, mode=mode, cval=0.0)
+    valid = wacc > 10 * np.finfo(np.float32).eps
+    out = np.where(valid[..., None], acc / np.where(valid, wacc, 1)[..., None], 0.0)
+    return out, np.where(valid, wacc, 0.0)

@@ -19,6 +19,8 @@ from gpulf.errors import (
     ParameterTypeError,
 )
 
+from ._synth import shift_sum_oracle
+
 PAIRS = backends.available()
 IDS = [f"{b}:{d.split()[0]}" for b, d in PAIRS]
 
@@ -216,19 +218,26 @@ def test_chunked_views_match_oracle(be, monkeypatch):
 
 def test_opencl_tap_chunks_carry_the_compensation_exactly(monkeypatch):
     """Taps split over many __constant chunks give bit-identical sums: the Kahan state is
-    carried unchanged between launches."""
-    if not any(b == "opencl" for b, _ in PAIRS):
-        pytest.skip("no OpenCL device")
+    carried unchanged between launches. On the hard 40,000-tap sum (413 chunks) those sums
+    are also the compensated ones, 100 times closer to the exact value than plain float32
+    accumulation: without the compensation, chunked and whole would agree as well."""
     from gpulf.backends import opencl
 
+    be = _opencl_backend()
     lf, w = make_input((3, 4, 7, 8, 3), 5, True)
     taps = hyperfan_taps(3, 4)
-    be = backends.get("opencl")
     monkeypatch.setattr(be, "block", 1)  # blocks of plain sums restart at each chunk
     whole = gpulf.convolve(lf, taps, w, backend=be, clamp=False)
+    hard, hard_taps, y, *_ = _hard_sum()
+    hard_whole = gpulf.render_slice(hard, hard_taps, (2, 2), backend=be, clamp=False, min_weight=0)
     monkeypatch.setattr(opencl, "_MAX_CHUNK_TAPS", 97)
-    chunked = gpulf.convolve(lf, taps, w, backend=be, clamp=False)
-    np.testing.assert_array_equal(chunked, whole)
+    np.testing.assert_array_equal(gpulf.convolve(lf, taps, w, backend=be, clamp=False), whole)
+    hard_chunked = gpulf.render_slice(hard, hard_taps, (2, 2), backend=be, clamp=False, min_weight=0)
+    np.testing.assert_array_equal(hard_chunked, hard_whole)
+    centre = [(v, u) for v in range(20, 24) for u in range(20, 24)]
+    naive = max(abs(_naive_float32(hard, hard_taps, v, u)[0] - y[v, u]) for v, u in centre)
+    ours = max(abs(hard_chunked[v, u] - y[v, u]) for v, u in centre)
+    assert ours * 100 < naive, (ours, naive)
 
 
 def _opencl_backend():
@@ -296,7 +305,7 @@ def test_opencl_programs_built_once():
 @pytest.mark.parametrize("slope", [0.37, (-1.25, 2.0), 40.0])
 def test_shift_sum_equals_reference(be, extrapolate, slope):
     lf, w = make_input((3, 4, 7, 8, 3), 7, True)
-    ref, rw = reference.shift_sum(lf, slope, w, extrapolate=extrapolate, return_weight=True)
+    ref, rw = shift_sum_oracle(lf, slope, w, extrapolate)  # scipy.ndimage, not gpulf's own
     out, wout = gpulf.shift_sum(lf, slope, w, extrapolate=extrapolate, return_weight=True, backend=be)
     assert out.shape == ref.shape and out.dtype == np.float32
     assert np.abs(out - ref).max() <= 1e-5
@@ -306,7 +315,7 @@ def test_shift_sum_equals_reference(be, extrapolate, slope):
 def test_shift_sum_4d_unweighted_clamped(be):
     lf, _ = make_input((4, 3, 6, 9, 1), 8, False)
     lf4 = lf[..., 0]
-    ref = reference.shift_sum(lf4, 0.8, clamp=True)
+    ref = np.clip(shift_sum_oracle(lf4, 0.8)[0][..., 0], 0, 1)
     out = gpulf.shift_sum(lf4, 0.8, clamp=True, backend=be)
     assert out.shape == (6, 9)
     assert np.abs(out - ref).max() <= 1e-5

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gpulf import fftengine
-from gpulf.errors import GpulfError, MissingDependencyError, ParameterError, ParameterTypeError
+from gpulf.errors import BackendError, MissingDependencyError, ParameterError, ParameterTypeError
 
 HOST = ["scipy", "numpy"]
 
@@ -122,7 +122,7 @@ def test_optional_engine_missing_names_the_extra(name, module):
 def test_gpu_engine_matches_scipy(name):
     try:
         eng = fftengine.get_engine(name)
-    except GpulfError as exc:
+    except (MissingDependencyError, BackendError) as exc:  # only a missing package or device skips
         pytest.skip(f"{name} engine not usable here (needs the package and a device): {exc}")
     rng = np.random.default_rng(3)
     a = rng.random((3, 4, 10, 12), dtype=np.float32)

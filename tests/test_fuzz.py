@@ -388,9 +388,21 @@ def test_cli_fuzz_findings(cli_files, argv, code):
     assert got == code and "internal error" not in err and len(err.strip().splitlines()) == 1, err
 
 
-def test_zz_report_counts():
-    """Prints how many inputs the fuzz tests above tried (run with -s to see it)."""
+READER_FUZZERS = ("test_readers_on_mutated_files", "test_readers_on_random_bytes", "test_png_decoder_on_mutated_bytes")
+CLI_FUZZERS = ("test_cli_random_argv", "test_cli_structured_argv")
+
+
+def test_zz_every_fuzzer_tried_its_examples(request):
+    """The fuzz tests above (this one runs after them, in file order) reached the readers and
+    the command line with at least their profile's number of examples each, and prints how
+    many (run with -s to see it): a fuzzer that draws nothing, or skips before reading, fails."""
+    ran = {item.originalname for item in request.session.items if item.module is sys.modules[__name__]}
+    readers, cli = [n for n in READER_FUZZERS if n in ran], [n for n in CLI_FUZZERS if n in ran]
+    if not readers and not cli:
+        pytest.skip("no fuzz test was selected in this session")
     sys.stderr.write(f"\nfuzz [{PROFILE}]: {STATS['readers']} reader inputs, {STATS['cli']} argv lists\n")
+    assert STATS["readers"] >= FUZZ.max_examples * len(readers), (STATS, readers)
+    assert STATS["cli"] >= FUZZ.max_examples * len(cli), (STATS, cli)
 
 
 @pytest.mark.parametrize("compress", [False, True])

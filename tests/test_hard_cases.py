@@ -29,6 +29,8 @@ from gpulf import _checks, backends, design, fir, hybrid, metrics, noise, ops, p
 from gpulf.backends import base, tiles
 from gpulf.errors import ParameterError, ResourceError
 
+from ._synth import shift_sum_oracle
+
 NAMES = sorted({b for b, _ in backends.available()}, key=["opencl", "warp", "numpy"].index)
 #: The kernel backends again with their tiled kernels (gpulf.backends.tiles), in a layout
 #: small enough that these tiny light fields span several tiles and split tap groups.
@@ -555,9 +557,11 @@ def test_kernels_input_types(be, dtype):
 @pytest.mark.parametrize("slope", [0.0, 1e-9, 0.5, -1.5, 1e3, -1e3, 1e6])
 @pytest.mark.parametrize("extrapolate", ["none", "nearest"])
 def test_shift_sum_kernels_match_the_reference(be, shape, slope, extrapolate):
+    """Against scipy.ndimage's bilinear sampling, not gpulf's own: the NumPy backend's
+    shift-sum is reference.shift_sum itself."""
     x = rand(shape + (1,), 18)
     x.reshape(-1)[::5] = np.nan
-    ref, wref = reference.shift_sum(x.astype(np.float64), slope, extrapolate=extrapolate, return_weight=True)
+    ref, wref = shift_sum_oracle(x, slope, extrapolate=extrapolate)
     out, w = ops.shift_sum(x, slope, extrapolate=extrapolate, backend=be, return_weight=True)
     assert np.isfinite(out).all() and np.isfinite(w).all()
     np.testing.assert_allclose(w, wref, atol=1e-5)
@@ -569,7 +573,7 @@ def test_shift_sum_kernels_saturated_and_huge(be):
     x = rand((3, 3, 5, 5, 1), 19) + 2.0
     x[0, 0, 0, 0] = 3e38
     out = ops.shift_sum(x, 0.5, backend=be)
-    ref = reference.shift_sum(x.astype(np.float64), 0.5)
+    ref = shift_sum_oracle(x, 0.5)[0]
     assert np.isfinite(out).all()
     np.testing.assert_allclose(out, ref, rtol=1e-5)
     assert 0 <= ops.shift_sum(x, 0.5, backend=be, clamp=True).min() <= 1
@@ -662,12 +666,33 @@ def test_kernels_address_a_view_past_2_31_samples(name):
 
 
 @pytest.mark.skipif("opencl" not in NAMES, reason="OpenCL not available")
+def test_opencl_view_past_2_31_samples():
+    """OpenCL: the last view of a light field of more than 2^31 samples, as on the other
+    kernels. Only a device whose largest allocation holds 2^31 float32 samples and more can
+    run it; on the others no buffer has an index past 2^31 for a 32-bit index to wrap."""
+    be = backends.get("opencl")
+    ns = 2**15 + 8
+    need = ns * 256 * 256 * 4
+    if be.cl_device.max_mem_alloc_size < need:
+        pytest.skip(f"{be.label}: its largest allocation ({be.cl_device.max_mem_alloc_size / 2**30:.3f} GiB) is "
+                    f"below the {need / 2**30:.3f} GiB of a light field past 2^31 samples")
+    x, taps, want = _far_view_case(ns)
+    assert (ns - 1) * 256 * 256 > 2**31  # the view's first sample lies past index 2^31
+    job = base.plan_taps(x, None, taps, be, view=(0, ns - 1), slice_only=True)
+    out = base.execute_gather(be, job, clamp=False, min_weight=_checks.MIN_WEIGHT, return_weight=False)[0]
+    np.testing.assert_allclose(out[0, ..., 0], want, rtol=1e-6)
+
+
+@pytest.mark.skipif("opencl" not in NAMES, reason="OpenCL not available")
 def test_opencl_far_view_and_allocation_limit():
-    """OpenCL: a view at byte offset ~8 GiB (element index 2^31 - 2^17) renders right; a light
-    field above the device's largest allocation is refused with ResourceError, not a crash."""
+    """OpenCL: a view past byte offset 2^31 (as far as the device's largest allocation
+    reaches, up to element index 2^31 - 2^17) renders right; a light field above that
+    allocation is refused with ResourceError, not a crash."""
     be = backends.get("opencl")
     limit = be.cl_device.max_mem_alloc_size
     ns = min(2**15 - 1, limit // (256 * 256 * 4))
+    if (ns - 1) * 256 * 256 * 4 <= 2**31:
+        pytest.skip(f"{be.label}: its largest allocation ({limit / 2**30:.1f} GiB) ends before byte offset 2^31")
     x, taps, want = _far_view_case(ns)
     job = base.plan_taps(x, None, taps, be, view=(0, ns - 1), slice_only=True)
     out = base.execute_gather(be, job, clamp=False, min_weight=_checks.MIN_WEIGHT, return_weight=False)[0]
@@ -731,6 +756,21 @@ def test_hybrid_degenerate_inputs():
 # =========================================================================================
 
 
+def _ssim_oracle(x, y, window=11, sigma=1.5, k1=0.01, k2=0.03):
+    """Wang et al.'s SSIM, window by window with explicit sums (data range 1)."""
+    g = np.exp(-((np.arange(window) - (window - 1) / 2) ** 2) / (2 * sigma**2))
+    g = np.outer(g, g) / np.outer(g, g).sum()
+    c1, c2 = k1**2, k2**2
+    vals = []
+    for i in range(x.shape[0] - window + 1):
+        for j in range(x.shape[1] - window + 1):
+            a, b = x[i:i + window, j:j + window], y[i:i + window, j:j + window]
+            ma, mb = (g * a).sum(), (g * b).sum()
+            va, vb, cab = (g * (a - ma) ** 2).sum(), (g * (b - mb) ** 2).sum(), (g * (a - ma) * (b - mb)).sum()
+            vals.append((2 * ma * mb + c1) * (2 * cab + c2) / ((ma**2 + mb**2 + c1) * (va + vb + c2)))
+    return float(np.mean(vals))
+
+
 def test_metrics_degenerate_images():
     z, h = np.zeros((16, 16)), np.full((16, 16), 0.5)
     assert metrics.psnr(h, h) == math.inf and metrics.mse(h, h) == 0
@@ -743,7 +783,9 @@ def test_metrics_degenerate_images():
     assert metrics.cnr(h, mask, ~mask) == 0.0
     assert metrics.noise_rejection(np.zeros((3, 3, 4, 4))) == math.inf
     x = rand((16, 16), 23, np.float64)
-    assert 0 < metrics.ssim(x, 1 - x) < 1 or metrics.ssim(x, 1 - x) <= 0
+    # an inverted image: strongly negative (sigma_xy = -sigma_x^2), the value of the formula
+    assert metrics.ssim(x, 1 - x) == pytest.approx(_ssim_oracle(x, 1 - x), abs=1e-12)
+    assert -1 < metrics.ssim(x, 1 - x) < -0.9 and metrics.ssim(1 - x, x) == metrics.ssim(x, 1 - x)
     with pytest.raises(ParameterError, match="non-finite"):
         metrics.psnr(np.full((4, 4), np.nan), z[:4, :4])
 
