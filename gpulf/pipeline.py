@@ -218,6 +218,10 @@ def process(src, dst, spec: FilterSpec, *, view: tuple[int, int] | None = None, 
     ``.npy`` the samples as a memory map (streamed by the hybrid method; weight beside it as
     ``NAME.weight.npy``); ``.png``/``.tif``/``.tiff`` one view (``view``, default the centre),
     PNG sRGB-encoded 8-bit, TIFF float32 linear.
+
+    Every output is checked before any work (:func:`gpulf._atomic.check_outputs`: its folder
+    takes files, it is not an input or a file in an input folder). Should the weight of an
+    ``.npy`` output fail to be written, the samples written before it are removed with it.
     """
     from . import io
 
@@ -243,8 +247,15 @@ def process(src, dst, spec: FilterSpec, *, view: tuple[int, int] | None = None, 
         if not stream:
             with io.atomic_npy(dst, result.shape, result.data.dtype) as mm:
                 mm[...] = result.data
-        with io.atomic_npy(io.weight_path(dst), result.weight.shape, np.float32) as mm:
-            mm[...] = result.weight
+        try:
+            with io.atomic_npy(io.weight_path(dst), result.weight.shape, np.float32) as mm:
+                mm[...] = result.weight
+        except BaseException:
+            # the new samples are in place: without their weight they would be read with an
+            # older weight file, or none; neither half of the pair stays
+            for p in (dst, io.weight_path(dst)):
+                p.unlink(missing_ok=True)
+            raise
     else:
         img = result.view(*(view if view is not None else (None, None)))
         io.write_image(dst, img[..., 0] if img.shape[-1] == 1 else img)

@@ -406,3 +406,24 @@ def test_manifest_lines_survive_a_cut(tmp_path):
     mf.append(path, entry | {"input": "b"})
     assert [e["input"] for e in mf.read_manifest(path)] == ["a", "b"]
     assert mf.read_manifest(tmp_path / "none.jsonl") == []
+
+
+def test_a_png_that_fails_takes_the_earlier_png_with_it(tmp_path, monkeypatch):
+    """In the job itself: the new .npz is written, its PNG is not (a full disk, say): the PNG
+    left from an earlier run of that name would show another result, so it goes too."""
+    from gpulf.batch import jobs
+
+    (src,) = _inputs(tmp_path / "in", 1)
+    out = tmp_path / "out"
+    out.mkdir()
+    name = batch.output_name(src, SPEC)
+    job = jobs._Job(str(src.resolve()), str(out / f"{name}.npz"), str(out / f"{name}.png"), jobs.input_stamp(src))
+    (out / f"{name}.png").write_bytes(b"an earlier result's view")
+
+    def full(npz, png):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(jobs, "_write_png", full)
+    entry = jobs._job(job, SPEC, {})
+    assert entry["status"] == "error" and "No space left" in entry["error"]
+    assert sorted(p.name for p in out.iterdir()) == [f"{name}.npz"]

@@ -333,3 +333,25 @@ def test_file_size_limit_every_writer_fails_cleanly(tmp_path, small_input, case)
     err = _one_plain_line({"rc": p.returncode, "stderr": p.stderr}, "File too large")
     assert "cannot write" in err and target in err, err
     assert (fs / target).read_bytes() == OLD and sorted(q.name for q in fs.iterdir()) == [target]
+
+
+def test_npy_output_without_its_weight_is_not_left(tmp_path, monkeypatch, capsys):
+    """The samples of an .npy output are written, its weight file is not (a full disk): a
+    reader would pair the new samples with an older weight file or none, so neither stays."""
+    src = tmp_path / "in.npz"
+    io.write(src, np.random.default_rng(1).random((3, 3, 8, 8, 1)).astype(np.float32))
+    out = tmp_path / "out.npy"
+    out.write_bytes(OLD)
+    io.weight_path(out).write_bytes(OLD)  # the earlier result's weight
+    real = io.atomic_npy
+
+    def weight_fails(path, shape, dtype=np.float32):
+        if str(path).endswith(".weight.npy"):
+            raise OSError(28, "No space left on device")
+        return real(path, shape, dtype)
+
+    monkeypatch.setattr(io, "atomic_npy", weight_fails)
+    rc = main(["filter", str(src), str(out), "--plane", "0", "--method", "frequency"])
+    err = capsys.readouterr().err
+    assert rc == 1 and "No space left" in err and len(err.strip().splitlines()) == 1, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.npz"]

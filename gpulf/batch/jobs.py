@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import datetime
 import hashlib
 import json
@@ -240,19 +239,20 @@ def _write_png(npz: str, png: str) -> float:
 def _job(job: _Job, spec: FilterSpec, read_opts: dict) -> dict:
     """Run one job; every failure becomes an error entry (a lost worker surfaces on the client).
 
-    A PNG of the output's name that this job does not write is removed once the new output is
-    in place: it would show an earlier result (of an input that has changed since)."""
+    A PNG of the output's name that this job does not write (not asked for, or its writing
+    failed) is removed once the new output is in place: it would show an earlier result."""
     t0 = time.perf_counter()
     worker = _worker_address()
     try:
         with progress.quiet():  # a worker's stderr may be the user's terminal
             record = process(job.input, job.output, spec, read_opts=read_opts)
-            if job.png is None:
-                with contextlib.suppress(FileNotFoundError):
-                    os.unlink(Path(job.output).with_suffix(".png"))
-                png_s = None
-            else:
-                png_s = _write_png(job.output, job.png)
+            png, png_s = Path(job.output).with_suffix(".png"), None
+            try:
+                if job.png is not None:
+                    png_s = _write_png(job.output, job.png)
+            finally:
+                if png_s is None:  # not asked for, or failed: no PNG of an earlier result stays
+                    png.unlink(missing_ok=True)
     except Exception as exc:  # one bad input fails alone, recorded with its error
         return _entry(job, spec, read_opts, worker=worker, seconds=time.perf_counter() - t0, error=exc)
     return _entry(job, spec, read_opts, worker=worker, seconds=time.perf_counter() - t0, record=record, png_s=png_s)

@@ -8,7 +8,7 @@ import os
 import re
 
 from ..errors import InputFileNotFoundError, ParameterError
-from ._options import add_filter_options, passband_from_args
+from ._options import add_filter_options, add_input_options, passband_from_args, read_options
 
 
 def add_parser(sub) -> None:
@@ -20,6 +20,7 @@ def add_parser(sub) -> None:
     )
     p.add_argument("lf", metavar="LF_OR_SHAPE",
                    help="a light field file (a .npy is only opened as a memmap) or a shape NtxNsxNvxNu[xC]")
+    add_input_options(p)
     add_filter_options(p)
     p.add_argument("--output", choices=("slice", "full"), default="slice",
                    help="one output view or the whole light field (default: slice)")
@@ -33,19 +34,23 @@ def add_parser(sub) -> None:
     p.set_defaults(run=run)
 
 
-def _shape(text: str):
+def _shape(text: str, args: argparse.Namespace):
     """A shape string, or the array (or its shape) a file holds, read as little as possible."""
     if re.fullmatch(r"\s*\d+(\s*[x,]\s*\d+){3,4}\s*", text):
+        if read_options(args, []):
+            raise ParameterError("the input options (--pattern, --grid, --lenslet-size) apply to a light field file "
+                                 f"or folder, not to a shape ({text})")
         return tuple(int(v) for v in re.split(r"[x,]", text.replace(" ", "")))
     if not os.path.exists(text):
         raise InputFileNotFoundError(f"no such light field file (nor a shape like 17x17x512x512x3): {text}")
+    opts = read_options(args, [text])
     if text.endswith(".npy"):
         import numpy as np
 
         return np.load(text, mmap_mode="r")
     from .. import io
 
-    return io.read(text).data
+    return io.read(text, **opts).data
 
 
 def _taps(text: str | None):
@@ -63,7 +68,7 @@ def _taps(text: str | None):
 def run(args: argparse.Namespace) -> int:
     from ..planner import plan
 
-    p = plan(_shape(args.lf), passband_from_args(args), args.output, args.memory_limit, _taps(args.taps),
+    p = plan(_shape(args.lf, args), passband_from_args(args), args.output, args.memory_limit, _taps(args.taps),
              support=args.support, engine=args.engine)
     if args.json:
         print(json.dumps(p.to_dict(), indent=2, default=list))
