@@ -245,24 +245,25 @@ def samples(data: np.ndarray, weight: np.ndarray | None, *, clamp: bool, name: s
       data stays far below that. Integer samples are scaled by their type's range when
       filtered and are not checked for scale.
 
-    One pass over the samples, one view row (``data[t]``) in memory at a time, so that a
-    memory-mapped light field is read, never loaded whole.
+    One pass over the samples, one view (``data[t, s]``) at a time and no copy of it, so that
+    a memory-mapped light field is read, never loaded whole.
     """
+    clamp = clamp and data.dtype.kind == "f"
     valid = above = 0
     top = -math.inf
-    clamp = clamp and data.dtype.kind == "f"
     for t in range(data.shape[0]):
-        x = np.asarray(data[t])
-        ok = np.isfinite(x)
-        if weight is not None:
-            w = np.asarray(weight[t]) > 0
-            ok &= w[..., None] if x.ndim == w.ndim + 1 else w
-        n = int(np.count_nonzero(ok))
-        if n:
-            vals = x[ok]
-            valid += n
-            above += int(np.count_nonzero(vals > SCALE_LIMIT))
-            top = max(top, float(vals.max()))
+        for s in range(data.shape[1]):
+            x = np.asarray(data[t, s])
+            ok = np.isfinite(x)
+            if weight is not None:
+                w = np.asarray(weight[t, s]) > 0
+                ok &= w[..., None] if x.ndim == w.ndim + 1 else w
+            valid += int(np.count_nonzero(ok))
+            if clamp:
+                far = (x > SCALE_LIMIT) & ok
+                above += int(np.count_nonzero(far))
+                if far.any():
+                    top = max(top, float(x[far].max()))
     if valid == 0:
         raise DataError(f"{name} has no valid sample (every sample is NaN or infinite, or has weight 0): "
                         "nothing to filter")

@@ -540,3 +540,34 @@ def test_cli_debug_shows_the_traceback(cli_dir):
 
     with pytest.raises(ParameterError):
         main(["--debug", "filter", str(cli_dir / "lf.npz"), str(cli_dir / "o.npz"), "--plane", "0", "--bw", "-1"])
+
+
+def test_samples_check_no_valid_sample_and_scale():
+    """gpulf._checks.samples, what gpulf.pipeline.run refuses before any work."""
+    from gpulf import _checks
+    from gpulf.errors import DataError
+
+    x = np.random.default_rng(0).random((3, 3, 8, 8, 1)).astype(np.float32)
+    _checks.samples(x, None, clamp=True)
+    with pytest.raises(DataError, match="no valid sample"):
+        _checks.samples(x, np.zeros(x.shape[:4], np.float32), clamp=True)  # weight 0 everywhere
+    with pytest.raises(DataError, match="no valid sample"):
+        _checks.samples(np.full(x.shape, np.inf, np.float32), None, clamp=False)
+    big = x * 255
+    with pytest.raises(DataError, match=r"% of its samples exceed 2 \(largest 2\d\d\.\d+\).*--no-clamp"):
+        _checks.samples(big, None, clamp=True)
+    _checks.samples(big, None, clamp=False)  # filtered as it is
+    _checks.samples((x * 255).astype(np.uint8), None, clamp=True)  # integers are scaled by their range
+    noisy = x + np.random.default_rng(1).normal(0, 0.2, x.shape).astype(np.float32)  # heavy noise on [0, 1]
+    _checks.samples(noisy, None, clamp=True)
+    few = x.copy()
+    few.reshape(-1)[:5] = 300.0  # 5 of 576 samples (0.9 %): hot pixels, not another scale
+    _checks.samples(few, None, clamp=True)
+    few.reshape(-1)[:7] = 300.0  # 1.2 %
+    with pytest.raises(DataError):
+        _checks.samples(few, None, clamp=True)
+    hidden = big.copy()
+    w = np.zeros(x.shape[:4], np.float32)
+    w[0, 0, 0, 0] = 1
+    hidden[0, 0, 0, 0] = 0.5  # the one valid sample is in scale: the invalid ones do not count
+    _checks.samples(hidden, w, clamp=True)
