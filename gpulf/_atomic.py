@@ -88,10 +88,10 @@ def stale_temporaries(path: str | os.PathLike) -> list[Path]:
     target = Path(path)
     folder = target.parent if str(target.parent) else Path(".")
     pattern = re.compile(rf"\.{re.escape(target.name)}\.([0-9a-f]{{8}})-(\d+)\.[A-Za-z0-9_]+\.part[^/]*")
-    owner = _owner()
+    owner, start = _owner(), f".{target.name}."
     stale = []
     try:
-        names = os.listdir(folder)
+        names = [n for n in os.listdir(folder) if n.startswith(start)]
     except OSError:
         return []
     for name in names:

@@ -87,7 +87,7 @@ class _Job:
     input: str
     output: str
     png: str | None
-    stamp: list  # the input's state when the job was planned (:func:`input_stamp`)
+    stamp: tuple  # the input's state when the job was planned (:func:`input_stamp`)
 
 
 def result_options(spec: FilterSpec | Mapping[str, Any], read_opts: Mapping[str, Any] | None = None) -> dict:
@@ -117,16 +117,12 @@ def output_name(path: str | os.PathLike, spec: FilterSpec | Mapping[str, Any],
     return f"{stem}-{digest}"
 
 
-def input_stamp(path: str | os.PathLike) -> list:
-    """Size and modification time (ns) of an input file, or of every file of an input folder
-    (sorted by name): an input changed since its result was made is filtered again."""
+def input_stamp(path: str | os.PathLike) -> tuple[tuple[str, int, int], ...]:
+    """``(name, size, modification time in ns)`` of an input file, or of every file of an
+    input folder (sorted by name): an input changed since its result was made is filtered again."""
     p = Path(path)
     files = [p] if p.is_file() else sorted(q for q in p.iterdir() if q.is_file())
-    out = []
-    for f in files:
-        st = f.stat()
-        out.append([f.name, st.st_size, st.st_mtime_ns])
-    return out
+    return tuple((f.name, (st := f.stat()).st_size, st.st_mtime_ns) for f in files)
 
 
 def _read_options(read_opts) -> dict:
