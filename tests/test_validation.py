@@ -474,6 +474,50 @@ CLI = [
     (["batch", "{d}/lf.npz", "--plane", "0"], 2, "--out"),
     (["batch", "{d}/lf.npz", "--out", "{d}/b", "--plane", "0", "--workers", "0"], 2, "workers"),
     (["nosuchcommand"], 2, "invalid choice"),
+    # options that do not apply are refused, never ignored (gpulf.cli._options)
+    (["filter", "{d}/lf.npz", "{d}/o.npz", "--plane", "0", "--order", "2"], 2,
+     "--order applies only with --rolloff butter"),
+    (["filter", "{d}/lf.npz", "{d}/o.npz", "--plane", "0", "--hypercone-method", "direct"], 2,
+     "--hypercone-method applies only to --hyperfan and --hypercone"),
+    (["filter", "{d}/lf.npz", "{d}/o.npz", "--plane", "0", "--hypercone-bw", "0.1"], 2, "--hypercone-bw applies only"),
+    (["filter", "{d}/lf.npz", "{d}/o.npz", "--plane", "0", "--backscatter-sigma", "4"], 2,
+     "--backscatter-sigma applies only with --backscatter"),
+    (["filter", "{d}/lf.npz", "{d}/o.npz", "--plane", "0", "--method", "frequency", "--keep", "0.1"], 2,
+     "--keep applies only to --method spatial"),
+    (["filter", "{d}/lf.npz", "{d}/o.npz", "--plane", "0", "--method", "hybrid", "--backend", "numpy"], 2,
+     "--backend applies only to --method spatial"),
+    (["filter", "{d}/lf.npz", "{d}/o.npz", "--plane", "0", "--method", "circular", "--device", "0"], 2,
+     "--device applies only"),
+    (["filter", "{d}/lf.npz", "{d}/o.npz", "--plane", "0", "--method", "spatial", "--engine", "numpy"], 2,
+     "--engine applies only to --method frequency, hybrid"),
+    (["filter", "{d}/lf.npz", "{d}/o.npz", "--plane", "0", "--method", "circular", "--memory-limit", "1GiB"], 2,
+     "--memory-limit applies only"),
+    (["filter", "{d}/lf.npz", "{d}/o.npz", "--plane", "0", "--view", "1", "1"], 2, "--view applies only to an image"),
+    (["filter", "{d}/lf.npz", "{d}/o.npz", "--auto", "--rolloff", "butter"], 2, "--rolloff applies only"),
+    (["filter", "{d}/lf.npz", "{d}/o.npz", "--hypercone", "--auto", "--hypercone-method", "direct"], 2,
+     "--hypercone-method applies only"),
+    (["filter", "{d}/lf.npz", "{d}/o.npz", "--plane", "0", "--pattern", "v_{{t}}_{{s}}.png"], 2,
+     "--pattern applies only to a folder of view images"),
+    (["filter", "{d}/lf.npz", "{d}/o.npz", "--plane", "0", "--lenslet-size", "3"], 2,
+     "--lenslet-size applies only to an ESLF image"),
+    (["render", "{d}/lf.npz", "{d}/o.png", "--no-filter", "--plane", "0"], 2, "--plane applies only when filtering"),
+    (["render", "{d}/lf.npz", "{d}/o.png", "--no-filter", "--backend", "numpy"], 2, "--backend applies only"),
+    (["render", "{d}/lf.npz", "{d}/o.png", "--plane", "0", "--rolloff", "gaussian", "--order", "4"], 2,
+     "--order applies only"),
+    (["plan", "3x3x8x8", "--dualfan", "0", "1", "--hypercone-method", "direct"], 2, "--hypercone-method applies"),
+    (["batch", "{d}/lf.npz", "--out", "{d}/b", "--plane", "0", "--method", "frequency", "--keep", "5"], 2,
+     "--keep applies only"),
+    # outputs checked before any work, outputs that are inputs refused
+    (["filter", "{d}/lf.npz", "{d}/lf.npz", "--plane", "0"], 2, "is the input"),
+    (["filter", "{d}/lf.npz", "{d}", "--plane", "0"], 2, "suffix"),
+    (["render", "{d}/lf.npz", "{d}/lf.npz", "--plane", "0"], 2, "must end in .png"),
+    (["render", "{d}/lf.npz", "{d}/o.png", "--plane", "0", "--taps", "{d}/o.png"], 2, "--taps"),
+    (["render", "{d}/lf.npz", "{d}/nodir/o.png", "--plane", "0"], 1, "output folder does not exist"),
+    (["batch", "{d}/lf.npz", "--out", "{d}/b", "--plane", "0", "--pattern", "x_{{t}}_{{s}}.png"], 2,
+     "--pattern applies only"),
+    # a too-small design pad (fir.design refuses it: the impulse response would wrap around)
+    (["render", "{d}/lf.npz", "{d}/o.png", "--hyperfan", "0", "1", "--pad", "3", "--backend", "numpy"], 2,
+     "too small"),
 ]
 
 
@@ -496,3 +540,34 @@ def test_cli_debug_shows_the_traceback(cli_dir):
 
     with pytest.raises(ParameterError):
         main(["--debug", "filter", str(cli_dir / "lf.npz"), str(cli_dir / "o.npz"), "--plane", "0", "--bw", "-1"])
+
+
+def test_samples_check_no_valid_sample_and_scale():
+    """gpulf._checks.samples, what gpulf.pipeline.run refuses before any work."""
+    from gpulf import _checks
+    from gpulf.errors import DataError
+
+    x = np.random.default_rng(0).random((3, 3, 8, 8, 1)).astype(np.float32)
+    _checks.samples(x, None, clamp=True)
+    with pytest.raises(DataError, match="no valid sample"):
+        _checks.samples(x, np.zeros(x.shape[:4], np.float32), clamp=True)  # weight 0 everywhere
+    with pytest.raises(DataError, match="no valid sample"):
+        _checks.samples(np.full(x.shape, np.inf, np.float32), None, clamp=False)
+    big = x * 255
+    with pytest.raises(DataError, match=r"% of its samples exceed 2 \(largest 2\d\d\.\d+\).*--no-clamp"):
+        _checks.samples(big, None, clamp=True)
+    _checks.samples(big, None, clamp=False)  # filtered as it is
+    _checks.samples((x * 255).astype(np.uint8), None, clamp=True)  # integers are scaled by their range
+    noisy = x + np.random.default_rng(1).normal(0, 0.2, x.shape).astype(np.float32)  # heavy noise on [0, 1]
+    _checks.samples(noisy, None, clamp=True)
+    few = x.copy()
+    few.reshape(-1)[:5] = 300.0  # 5 of 576 samples (0.9 %): hot pixels, not another scale
+    _checks.samples(few, None, clamp=True)
+    few.reshape(-1)[:7] = 300.0  # 1.2 %
+    with pytest.raises(DataError):
+        _checks.samples(few, None, clamp=True)
+    hidden = big.copy()
+    w = np.zeros(x.shape[:4], np.float32)
+    w[0, 0, 0, 0] = 1
+    hidden[0, 0, 0, 0] = 0.5  # the one valid sample is in scale: the invalid ones do not count
+    _checks.samples(hidden, w, clamp=True)
