@@ -244,7 +244,7 @@ class Renderer:
             self._x = None
             self._src, self._wsrc, self._was_4d = self._mapped
         self._engine = engine
-        self._resident = None
+        self._resident, self._uploaded = None, False
         self._fft = None
         self._taps: dict = {}
         if _checks.boolean("upload", upload) and self._mapped is None:
@@ -255,10 +255,11 @@ class Renderer:
         return tuple(self._src.shape if self._x is None else self._x.shape)
 
     def _upload(self):
-        if self._resident is None:
+        if not self._uploaded:
             _base._dtype(self._precision, self.backend)
             _base.check_index_range(self._x.shape, self._x.dtype.itemsize, self.backend)
             self._resident = self.backend.upload(self._x, self._w, half=self._storage == "half")
+            self._uploaded = True  # host backends keep nothing (None): the arrays are their memory
         return self._resident
 
     def _slice_fft(self) -> _slice_fft.SliceFFT:
@@ -330,6 +331,9 @@ class Renderer:
                      min_weight: float = MIN_WEIGHT, return_weight: bool = False, return_info: bool = False):
         """One view, as :func:`render_slice`."""
         method = _checks.choice("method", method, VIEW_METHODS)
+        if not isinstance(filter, Taps) and not callable(filter):
+            raise ParameterTypeError(
+                f"filter must be gpulf.fir.Taps or a callable shape -> H (a Passband), got {type(filter).__name__}")
         keep = _check_keep(keep)
         _checks.boolean("return_info", return_info)
         info = None

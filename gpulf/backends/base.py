@@ -67,6 +67,7 @@ from ..fir import Taps
 from ..lightfield import LightField
 from ..progress import progress
 from . import tiles
+from .bound import ACCUMULATION_C, accumulation_bound, accumulation_c
 
 __all__ = [
     "Backend",
@@ -89,9 +90,6 @@ __all__ = [
 ]
 
 INT32_MAX = 2**31 - 1
-#: Constant ``c`` of the accumulation bound (module docstring), valid for ``n u <= 0.01``.
-ACCUMULATION_C = 4.1
-_U32 = 2.0**-24
 #: Output rows each work-item of the gather kernels computes (OpenCL ``ROWS``, Warp
 #: ``rows``): the rows share each tap's load, view and column tests and address, at the
 #: cost of registers. On 2 PoCL cores 8 rows ran 2x faster than 2 (Warp CPU: 1.6x;
@@ -591,34 +589,3 @@ def kernel_c(backend: Backend) -> float:
     if isinstance(backend, KernelBackend):
         return tiles.accumulation_c(backend.tile.qb) if backend.tiled else accumulation_c(backend.block)
     return ACCUMULATION_C
-
-
-def accumulation_c(block: int = 1) -> float:
-    """The bound's constant ``c`` for a kernel accumulating in blocks of ``block`` taps."""
-    b = _checks.number("block", block, lo=1, integer=True)
-    return ACCUMULATION_C if b == 1 else b + 4.1
-
-
-def accumulation_bound(sa: np.ndarray, sb: np.ndarray, b_hat: np.ndarray, y: np.ndarray, c: float = ACCUMULATION_C) -> np.ndarray:
-    """Evaluate the float32 accumulation bound of the module docstring, per sample.
-
-    Parameters
-    ----------
-    sa : ndarray
-        ``S_A = sum_i |w_i W x_c|`` per output sample and channel, shape (..., C).
-    sb : ndarray
-        ``S_B = sum_i |w_i W|``, shape (...).
-    b_hat : ndarray
-        The computed (returned) weight ``B^``, shape (...), nonzero where the bound is used.
-    y : ndarray
-        The exact output, shape (..., C).
-    c : float
-        The constant ``c`` (default :data:`ACCUMULATION_C`).
-
-    Returns
-    -------
-    ndarray, shape (..., C): the largest ``|out^ - out|`` the bound allows.
-    """
-    u = _U32
-    b = np.abs(b_hat)[..., None]
-    return (1 + u) * c * u * (sa + np.abs(y) * sb[..., None]) / b + u * np.abs(y)

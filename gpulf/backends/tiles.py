@@ -44,6 +44,7 @@ import numpy as np
 
 from .. import _checks
 from ..errors import ParameterError
+from .bound import accumulation_c as block_c
 
 __all__ = ["TileConfig", "TilePack", "TiledPlan", "pack", "plan", "border_table", "border_weight", "accumulation_c",
            "row_pitch", "QUAD"]
@@ -131,8 +132,6 @@ def row_pitch(width: int, threads_u: int, q: int, r: int, banks: int = 32, warp:
 
 def accumulation_c(qb: int) -> float:
     """The bound's constant for blocks of ``qb`` quads: ``4 qb`` taps per plain-float block."""
-    from .base import accumulation_c as block_c
-
     return block_c(QUAD * _checks.number("qb", qb, lo=1, integer=True))
 
 
