@@ -11,6 +11,7 @@ Also re-exported as ``gpulf.render_slice``, ``gpulf.convolve``, ``gpulf.shift_su
 
 from __future__ import annotations
 
+import os
 import time
 from typing import Any
 
@@ -403,6 +404,21 @@ def spatial_rate(backend: _base.Backend) -> float:
     return _SPATIAL_RATES[key]
 
 
+def peak_mad_rate(backend: _base.Backend) -> float:
+    """An upper bound of a backend's multiply-add rate: FP32 lanes x clock (GPU: the device
+    reports them through cupy; otherwise 128 lanes x 132 units x 2 GHz), or for a CPU 16
+    lanes (AVX-512) x 2 FMA units x 4 GHz per core."""
+    if backend.gpu:
+        try:
+            import cupy
+
+            p = cupy.cuda.runtime.getDeviceProperties(0)
+            return float(p["multiProcessorCount"]) * 128 * p["clockRate"] * 1e3
+        except Exception:  # no cupy: a generous bound for any current GPU
+            return 128 * 132 * 2e9
+    return (os.cpu_count() or 1) * 16 * 2 * 4e9
+
+
 def plan_view(shape: Any, filter: Any, view: tuple[int, int] | None = None, *, backend: Any = None,
               engine: Any = None, keep: float | int | None = None, support: Any = None, weighted: bool = False,
               taps: Taps | None = None, spectra_resident: bool = False, precision: str = "single") -> dict:
@@ -410,7 +426,9 @@ def plan_view(shape: Any, filter: Any, view: tuple[int, int] | None = None, *, b
 
     Spatial: the taps that reach the view (counted for given taps; for a passband, ``keep``
     of its support's samples times the fraction of the support's views on the grid) x
-    pixels x channels, over the backend's measured rate (:func:`spatial_rate`). FFT:
+    pixels x channels, over the backend's measured rate (:func:`spatial_rate`), which is
+    measured only when the kernels could win even at the device's peak rate
+    (:func:`peak_mad_rate`). FFT:
     :func:`gpulf.slice_fft.slice_fft_flops` over the engine's measured rate
     (:func:`gpulf.slice_fft.fft_rate`). Both leave out the passband's kernel design, which
     they share.
@@ -442,13 +460,16 @@ def plan_view(shape: Any, filter: Any, view: tuple[int, int] | None = None, *, b
     views = sum(1 for t in range(nt) if 0 <= t0 - t + K[0] // 2 < K[0]) * sum(1 for s in range(ns) if 0 <= s0 - s + K[1] // 2 < K[1])
     flops = _slice_fft.slice_fft_flops((nt, ns, nv, nu, nc), K, weighted=weighted, resident=spectra_resident, views=views)
     frate = _slice_fft.fft_rate(eng)
-    fft = {"seconds": flops / frate, "flops": flops, "rate": frate, "resident": spectra_resident}
+    fft = {"seconds": flops / frate, "flops": flops, "rate": frate, "resident": spectra_resident, "engine": eng.name}
     spatial = None
     if precision == "single" or np.float64 in be.dtypes:
         mads = inview * nv * nu * nc
-        srate = spatial_rate(be)
+        # measure the kernels' rate only where they could win at the device's peak rate
+        peak = peak_mad_rate(be)
+        measured = mads / peak < fft["seconds"]
+        srate = spatial_rate(be) if measured else peak
         spatial = {"seconds": mads / srate, "taps": inview, "multiply_adds": mads, "rate": srate,
-                   "backend": f"{be.name} ({be.label})"}
+                   "rate_measured": measured, "backend": f"{be.name} ({be.label})"}
     if spatial is not None and spatial["seconds"] < fft["seconds"]:
         choice = "spatial"
         reason = (f"spatial ({spatial['taps']} taps on {spatial['backend']}) estimated {spatial['seconds']:.3g} s "
@@ -457,7 +478,8 @@ def plan_view(shape: Any, filter: Any, view: tuple[int, int] | None = None, *, b
         choice = "fft"
         reason = (f"exact fft estimated {fft['seconds']:.3g} s" + (
             f" <= spatial ({spatial['taps']} taps on {spatial['backend']}) {spatial['seconds']:.3g} s"
-            if spatial is not None else " (no single-precision kernel backend for this precision)"))
+            + ("" if spatial["rate_measured"] else " even at the device's peak rate")
+            if spatial is not None else " (no kernel backend computes in this precision)"))
     return {"spatial": spatial, "fft": fft, "choice": choice, "reason": reason}
 
 

@@ -1,4 +1,5 @@
-"""``gpulf render``: one filtered view of a light field, by the spatial-domain FIR kernels.
+"""``gpulf render``: one filtered view of a light field, by the spatial kernels or the exact
+slice FFT, whichever is estimated faster (``--method``).
 
 Example::
 
@@ -7,7 +8,10 @@ Example::
 
 designs the hyperfan's FIR taps (or loads them from ``--taps`` when that file exists, and
 saves them there otherwise), keeps the largest 5 %, renders view (4, 4) with
-:func:`gpulf.render_slice` and writes an 8-bit sRGB PNG. A one-line summary goes to stderr
+:func:`gpulf.render_slice` and writes an 8-bit sRGB PNG. With a passband and no ``--taps``
+or ``--pad``, ``--method auto`` (the default) renders by the spatial kernels or by the
+exact slice FFT (:mod:`gpulf.slice_fft`), whichever :func:`gpulf.ops.plan_view` estimates
+faster on this machine, and says which and why. A one-line summary goes to stderr
 unless ``--quiet``. ``gpulf render scene.npz view.png --view 4 4 --no-filter`` writes the
 input view itself, unfiltered.
 
@@ -53,9 +57,9 @@ def _keep(text: str) -> float | int:
 def add_parser(sub) -> None:
     p = sub.add_parser(
         "render",
-        help="render one filtered view with the spatial-domain FIR kernels",
-        description="Filter one view of a light field by sparse FIR taps (the paper's Section 5.4) "
-                    "on a compute backend and write it as an image.",
+        help="render one filtered view (spatial kernels or the exact slice FFT)",
+        description="Filter one view of a light field, by sparse FIR taps (the paper's Section 5.4) on a "
+                    "compute backend or exactly by 2D FFTs, and write it as an image.",
     )
     p.add_argument("input", metavar="IN", help="light field (any format gpulf.io.read reads)")
     p.add_argument("output", metavar="OUT", help="output image (.png, or .tif/.tiff)")
@@ -75,6 +79,11 @@ def add_parser(sub) -> None:
                    help="load the taps from FILE if it exists (no passband option then), "
                         "else design them and save them there")
     g = p.add_argument_group("compute")
+    g.add_argument("--method", choices=("auto", "spatial", "fft"), default="auto",
+                   help="spatial kernels, the exact slice by 2D FFTs, or (default) the one estimated faster; "
+                        "taps (--taps, --pad) are rendered by the spatial kernels unless fft is asked for")
+    g.add_argument("--engine", choices=("scipy", "numpy", "cupy"), default=None,
+                   help="FFT engine of the fft method (default scipy, every core)")
     g.add_argument("--backend", choices=("opencl", "warp", "numpy"), default=None,
                    help="compute backend (default: $GPULF_BACKEND, else the first usable)")
     g.add_argument("--device", default=None, help="device name substring or index within the backend")
@@ -149,6 +158,15 @@ def _unfiltered(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_method(args: argparse.Namespace, by_taps: bool) -> None:
+    if args.method == "fft":
+        for flag, name in (("--keep", "keep"), ("--backend", "backend"), ("--device", "device")):
+            if getattr(args, name) is not None and not (name == "keep" and by_taps):
+                raise not_applicable(flag, "to the spatial method (not --method fft)")
+    if args.method == "spatial" and args.engine is not None:
+        raise not_applicable("--engine", "to the fft method")
+
+
 def run(args: argparse.Namespace) -> int:
     from .. import backends, io
     from ..ops import render_slice
@@ -158,25 +176,37 @@ def run(args: argparse.Namespace) -> int:
         return _unfiltered(args)
     if args.pad is not None and len(args.pad) not in (1, 4):
         raise ParameterError(f"--pad takes 1 or 4 integers (t s v u), got {len(args.pad)}: {args.pad}")
+    by_taps = args.taps is not None or args.pad is not None
+    _check_method(args, by_taps)
     be = backends.get(args.backend, args.device)
     _status(f"reading {args.input} ...")
     lf, view = _read(args)
     nt, ns = lf.views
     start = time.perf_counter()
-    taps, origin = _taps(args, (nt, ns))
+    if by_taps:
+        taps, origin = _taps(args, (nt, ns))
+        total = len(taps)
+        if args.keep is not None:
+            taps = taps.keep(fraction=args.keep) if isinstance(args.keep, float) else taps.keep(count=args.keep)
+        filt, keep = taps, None
+        what = f"{len(taps)} of {total} taps ({100.0 * len(taps) / total:.3g} %, {origin})"
+    else:
+        filt, keep = passband_from_args(args), args.keep
+        if filt is None:
+            raise ParameterError("choose a passband (--hyperfan S1 S2, --plane S, ...) or an existing --taps file")
+        what = filt.describe() + ("" if keep is None else f", keeping {keep} of its taps for the spatial method")
     designed = time.perf_counter()
-    total = len(taps)
-    if args.keep is not None:
-        taps = taps.keep(fraction=args.keep) if isinstance(args.keep, float) else taps.keep(count=args.keep)
-    _status(f"rendering view {view} with {len(taps)} taps on {be.name} ...")
-    img = render_slice(lf, taps, view, backend=be)
+    _status(f"rendering view {view} ({args.method}) ...")
+    img, info = render_slice(lf, filt, view, method="spatial" if by_taps and args.method == "auto" else args.method,
+                             keep=keep, backend=be, engine=args.engine, return_info=True)
     done = time.perf_counter()
     io.write_image(args.output, img, bits=args.bits, srgb=True)
     if progress.enabled():
         sys.stderr.write("\r\033[K")
     if not args.quiet:
+        how = f"{be.name} on {be.label}" if info["method"] == "spatial" else f"exact slice fft ({info['fft']['engine']})"
         sys.stderr.write(
-            f"gpulf render: view {view}, {len(taps)} of {total} taps ({100.0 * len(taps) / total:.3g} %, {origin}), "
-            f"{be.name} on {be.label}: taps {designed - start:.2f} s, render {done - designed:.2f} s -> {args.output}\n"
+            f"gpulf render: view {view}, {what}, {info['method']} by {how} ({info['reason']}): "
+            f"design {designed - start:.2f} s, render {done - designed:.2f} s -> {args.output}\n"
         )
     return 0
