@@ -183,6 +183,7 @@ def bench_backend(name: str, lf: np.ndarray, sets: dict, exact: dict, base: dict
         return d
 
     layouts = (LAYOUTS if name != "warp" else LAYOUTS[:WARP_LAYOUTS]) if not args.quick else LAYOUTS[:2]
+    layouts = layouts[: args.layouts or None]
     best = {}
     for setname, (pb, all_taps, count) in sets.items():
         t = all_taps.keep(count=min(count, len(all_taps)))
@@ -214,7 +215,8 @@ def bench_backend(name: str, lf: np.ndarray, sets: dict, exact: dict, base: dict
     res["layout"] = layout
     for setname, (pb, all_taps, count) in sets.items():
         ex = exact[setname]
-        counts = [k for k in COUNTS if k <= len(all_taps)] if not args.quick else [count // 4, count, count * 4]
+        counts = [k for k in (args.counts or COUNTS) if k <= len(all_taps)] if not args.quick else [count // 4, count,
+                                                                                                     count * 4]
         for k in counts:
             t = all_taps.keep(count=k)
             img = r.render_slice(t, c, method="spatial", clamp=False)
@@ -428,6 +430,9 @@ def main() -> None:
     ap.add_argument("--narrow-taps", type=int, default=2000, help="taps of the narrow hyperfan's sweep (default 2000)")
     ap.add_argument("--wide-taps", type=int, default=40000, help="taps of the wide hyperfan's sweep (default 40000)")
     ap.add_argument("--reps", type=int, default=5, help="timed repetitions (median reported)")
+    ap.add_argument("--layouts", type=int, default=0, help="sweep only the first N tiled layouts (default all)")
+    ap.add_argument("--counts", type=lambda t: [int(x) for x in t.split(",")], default=None,
+                    help="comma-separated tap counts of the slice sweep (default 500 .. 80000)")
     ap.add_argument("--quick", action="store_true", help="9x9x64x64x3, two layouts: a check, not a benchmark")
     ap.add_argument("--name", default="gpu", help="result file name (default gpu)")
     ap.add_argument("--out", default=None, help="result folder (default bench/results)")
