@@ -1,7 +1,9 @@
 """Synthetic light fields: declarative scenes, exact subpixel rendering, camera effects.
 
-A scene (a dict, or a TOML file) describes the camera grid, a stack of layers from back to
-front and an ordered list of effects (docs/design.md; the paper's Sections 6-7)::
+A scene (a dict, a TOML file or a JSON file of the same structure) describes the camera
+grid, a stack of layers from back to front and an ordered list of effects (docs/design.md;
+the paper's Sections 6-7). ``docs/scenes.md`` documents every key with its unit and default;
+in brief::
 
     name = "example"
     seed = 0                       # default render seed: drives the effects' noise only
@@ -11,7 +13,7 @@ front and an ordered list of effects (docs/design.md; the paper's Sections 6-7):
     views = [9, 9]                 # (Nt, Ns)
     size = [128, 128]              # (Nv, Nu) pixels
     channels = 1                   # 1 or 3
-    slope_range = [-0.1, 1.5]      # optional: the slopes of interest (the demo's passband)
+    slope_range = [-0.1, 1.5]      # the slopes in focus: what a focus filter should keep
     # optional physical geometry (gpulf.geometry.Geometry): spacing, focal, pitch, focus_depth
 
     [[layers]]                     # back to front
@@ -24,20 +26,34 @@ front and an ordered list of effects (docs/design.md; the paper's Sections 6-7):
     sigma = 0.2
 
 Layer types (:data:`LAYERS`) and effect types (:data:`EFFECTS`) describe their keys in
-their ``doc`` attributes; unknown keys are a :class:`~gpulf.errors.ParameterTypeError` that names the
-allowed ones, and every value is range-checked when the :class:`Scene` is built, before
-anything renders.
+their ``doc`` attributes; unknown keys are a :class:`~gpulf.errors.ParameterTypeError` that
+names the allowed ones, and every value is range-checked when the :class:`Scene` is built,
+before anything renders.
 
 Rendering is exact at subpixel slopes: a texture is a band-limited sum of sinusoids
 evaluated analytically at each view's exact coordinates (no interpolation and no rounding);
-an affine warp (a tilted plane) keeps each sinusoid separable in ``(v, u)``, so every view is
-one matrix product. A checkerboard is its band-limited (truncated, Lanczos-weighted) Fourier
-series; particles and extents are anti-aliased edges at exact subpixel positions.
+an affine warp (a tilted plane, a plane seen through a refracting patch) keeps each sinusoid
+separable in ``(v, u)``, so every view is one matrix product. A checkerboard is its
+band-limited (truncated, Lanczos-weighted) Fourier series; particles and extents are
+anti-aliased edges at exact subpixel positions.
 
 Slopes follow docs/design.md: a point at slope ``m`` appears at ``u = u0 + m (s - sc)``,
 ``v = v0 + m (t - tc)``, ``sc = (Ns-1)/2``, ``tc = (Nt-1)/2``; ``(v0, u0)`` are a layer's own
 coordinates, those it has in a (virtual) view at the grid centre. Larger slopes are farther
 away (:mod:`gpulf.geometry`).
+
+Effects come in two stages. The medium (``backscatter``: turbid water, :mod:`gpulf.medium`)
+acts on the light of each layer before layers are composited, at that layer's own depth, so
+a far layer seen past a semi-transparent particle or an anti-aliased edge keeps its own
+attenuation; it must be listed before the camera effects (noise, low light, quantisation,
+vignetting), which act in order on the composited light field.
+
+What a focus filter is scored against, :attr:`Rendered.reference`, is defined here once:
+the layers in focus (a layer whose slope or slope range meets ``geometry.slope_range``) as
+the camera would record them without what focus should reject, noise (and quantisation),
+the layers out of focus and the light the water scatters, but with the deterministic part
+of the chain kept: the water's attenuation of each layer, the low-light camera's gain and
+saturation, vignetting.
 
 Randomness: each layer's texture or particle draws come from its own ``seed`` key (part of
 the scene; default: the layer's index), the effects' draws from the render seed. Each
@@ -45,27 +61,29 @@ effect's generator is ``numpy.random.SeedSequence(seed, spawn_key=(crc32(type), 
 crc32(component)))`` for the ``k``-th effect of that type and each of its noise components
 (shot, read, salt and pepper get separate streams, so a signal-dependent Poisson draw never
 shifts the others). Adding, removing or reordering effects of other types therefore leaves an
-effect's draws bit for bit unchanged, and an effect that is not listed is never called and
-draws nothing.
+effect's draws bit for bit unchanged; an effect that is not listed is never called and
+draws nothing, and the deterministic effects (the medium, quantisation, vignetting) create
+no generator at all.
 """
 
 from __future__ import annotations
 
 import copy
+import json
 import math
 import numbers
 import os
+import time
 import zlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from scipy import special
 
-from . import _checks
+from . import _checks, medium, metrics, scenes
 from .errors import FormatError, InputFileNotFoundError, ParameterError, ParameterTypeError
 from .geometry import Geometry, depth_from_slope, slope_from_depth
 from .lightfield import LightField
@@ -84,7 +102,6 @@ __all__ = [
     "demo_scene",
     "builtin_scenes",
     "plane_lf",
-    "focus_target",
     "checker_masks",
     "Grid",
     "Context",
@@ -273,13 +290,13 @@ def _make_texture(rng: np.random.Generator, components: int, beta: float, cutoff
     return _Texture(fv=r * np.sin(theta), fu=r * np.cos(theta), phase=phase, amp=amp)
 
 
-def _texture_views(tex: _Texture, na: int, nb: int, p, q, r, w, swap: bool) -> np.ndarray:
+def _texture_views(tex: _Texture, na: int, nb: int, p, q, r, w, swap: bool, scale: float = 1.0) -> np.ndarray:
     """Evaluate a texture in every view under an axis-separable affine map.
 
-    In view ``(t, s)`` the pixel ``(a, b)`` shows the texture at ``a0 = a + p b + q``,
-    ``b0 = r b + w`` (``p, q, r, w`` arrays of shape (Nt, Ns)). The argument of each
-    sinusoid is then a sum of a term in ``a`` and a term in ``b``, so
-    ``cos(A + B) = cos A cos B - sin A sin B`` makes each view one matrix product.
+    In view ``(t, s)`` the pixel ``(a, b)`` shows the texture at ``a0 = scale a + p b + q``,
+    ``b0 = r b + w`` (``p, q, r, w`` arrays of shape (Nt, Ns), ``scale`` the same in every
+    view). The argument of each sinusoid is then a sum of a term in ``a`` and a term in
+    ``b``, so ``cos(A + B) = cos A cos B - sin A sin B`` makes each view one matrix product.
     ``swap=False``: ``(a, b) = (v, u)``; ``swap=True``: ``(a, b) = (u, v)`` (the result is
     still returned as ``(Nt, Ns, Nv, Nu)``).
 
@@ -289,7 +306,7 @@ def _texture_views(tex: _Texture, na: int, nb: int, p, q, r, w, swap: bool) -> n
     """
     fa, fb = (tex.fu, tex.fv) if swap else (tex.fv, tex.fu)
     k = fa.size
-    a = _TWO_PI * fa[:, None] * np.arange(na)[None, :]
+    a = _TWO_PI * scale * fa[:, None] * np.arange(na)[None, :]
     left = np.concatenate([np.cos(a), np.sin(a)]).T  # (na, 2K)
     bpix = np.arange(nb, dtype=np.float64)
     nt, ns = p.shape
@@ -309,37 +326,116 @@ def _texture_views(tex: _Texture, na: int, nb: int, p, q, r, w, swap: bool) -> n
 # compositing
 # --------------------------------------------------------------------------------------
 
+_ALL = (slice(None),) * 4
 
-class _Compositor:
-    """Back-to-front "over" compositing with the ground truth of the visible surface.
 
-    Per sample it keeps the colour, the slope and the layer index of the contributor with
-    the largest weight ``alpha_k prod_{j in front of k} (1 - alpha_j)`` (the background
-    counts as a contributor of alpha 1 behind everything). Adding a layer scales every
-    earlier weight by the same ``1 - alpha``, so a running maximum is exact.
+class _Light:
+    """The scene's medium effects, applied to the light of each layer as it is composited.
+
+    ``light(colour, idx, slope, layer)`` returns the light reaching the camera and its
+    attenuated part alone (for the reference); the depth of the samples comes from the
+    layer's ``depth`` key or from ``slope`` through the geometry (``layer = -1``: the
+    background, at infinity), their rays from ``idx`` when an effect asks for them.
     """
 
-    def __init__(self, grid: Grid, background: np.ndarray):
+    def __init__(self, effects, grid: Grid, layers):
+        self.effects = effects  # [(index in the scene's effects, type, params)]
+        self.grid = grid
+        self.depths = tuple(p["depth"] for _, p in layers)
+        self.seconds = [0.0] * len(effects)
+
+    def depth(self, slope, layer: int):
+        if layer < 0:
+            return math.inf
+        if self.depths[layer] is not None:
+            return self.depths[layer]
+        return depth_from_slope(slope, self.grid.geometry)
+
+    def __call__(self, colour, idx, slope, layer: int):
+        z = self.depth(slope, layer)
+        rays = _rays(self.grid, idx)
+        lit = att = colour
+        for i, (_, kind, p) in enumerate(self.effects):
+            t0 = time.perf_counter()
+            eff = EFFECTS[kind]
+            lit = eff.apply(lit, p, z, rays)
+            att = eff.reference(att, p, z)
+            self.seconds[i] += time.perf_counter() - t0
+        return lit, att
+
+
+def _rays(grid: Grid, idx) -> Callable[[], tuple]:
+    """The rays of the samples ``idx`` (``_ALL`` or index arrays), computed when first asked."""
+    cache = []
+
+    def rays():
+        if not cache:
+            if idx is _ALL:
+                nt, ns, nv, nu = grid.shape[:4]
+                tsvu = (np.arange(nt)[:, None, None, None], np.arange(ns)[None, :, None, None],
+                        np.arange(nv)[None, None, :, None], np.arange(nu)[None, None, None, :])
+            else:
+                tsvu = idx
+            cache.append(medium.rays(grid.geometry, grid.views, grid.size, *tsvu))
+        return cache[0]
+
+    return rays
+
+
+class _Compositor:
+    """Back-to-front "over" compositing of three light fields, with the ground truth.
+
+    ``clean`` composites every layer as it is; ``lit`` (only with a medium) each layer's light
+    after the medium; ``ref`` (only with a focus range) the layers in ``kept`` after the
+    medium's attenuation alone. Per sample it also keeps the slope and layer index of the
+    contributor with the largest weight ``alpha_k prod_{j in front of k} (1 - alpha_j)`` (the
+    background counts as a contributor of alpha 1 behind everything). Adding a layer scales
+    every earlier weight by the same ``1 - alpha``, so a running maximum is exact.
+    """
+
+    def __init__(self, grid: Grid, background: np.ndarray, light: _Light | None, kept: frozenset | None,
+                 layers=()):
+        self.grid, self.background, self.light, self.kept, self.layers = grid, background, light, kept, layers
         nt, ns, nv, nu, nc = grid.shape
-        self.colour = np.empty(grid.shape, dtype=np.float32)
-        self.colour[...] = background.astype(np.float32)
+        bg = np.broadcast_to(background.astype(np.float32), grid.shape)
+        self.clean = bg.copy()
+        self.lit = None
+        ref = bg
+        if light is not None:
+            lit, ref = light(bg, _ALL, math.nan, -1)
+            self.lit = np.broadcast_to(np.asarray(lit, np.float32), grid.shape).copy()
+        self.ref = None if kept is None else np.broadcast_to(np.asarray(ref, np.float32), grid.shape).copy()
         self.best = np.ones((nt, ns, nv, nu), dtype=np.float32)
         self.slopes = np.full((nt, ns, nv, nu), np.nan, dtype=np.float32)
         self.visible = np.full((nt, ns, nv, nu), -1, dtype=np.int16)
 
-    def over(self, idx, colour, alpha, slope, layer: int) -> None:
-        """Composite ``colour`` (..., C) with ``alpha`` (...) at slope ``slope`` over ``idx``."""
+    def over(self, idx, colour, alpha, slope, layer: int, reference=None) -> None:
+        """Composite ``colour`` (..., C) with ``alpha`` (...) at ``slope`` over the samples ``idx``.
+
+        ``reference`` replaces ``colour`` in the reference (a refracting patch passes what it
+        shows of the layers in focus).
+        """
         alpha = np.asarray(alpha, dtype=np.float32)
         keep = np.float32(1) - alpha
-        self.colour[idx] = self.colour[idx] * keep[..., None] + np.asarray(colour, np.float32) * alpha[..., None]
+        a, k = alpha[..., None], keep[..., None]
+        colour = np.clip(np.asarray(colour, np.float32), 0.0, 1.0)  # a surface's radiance
+        self.clean[idx] = self.clean[idx] * k + colour * a
+        ref = colour if reference is None else reference
+        if self.light is not None:
+            lit, ref = self.light(colour, idx, slope, layer)
+            self.lit[idx] = self.lit[idx] * k + np.asarray(lit, np.float32) * a
+        if self.ref is not None and layer in self.kept:
+            self.ref[idx] = self.ref[idx] * k + np.asarray(ref, np.float32) * a
         best = self.best[idx] * keep
         win = (alpha >= best) & (alpha > 0)
         self.best[idx] = np.where(win, alpha, best)
         self.slopes[idx] = np.where(win, np.asarray(slope, np.float32), self.slopes[idx])
         self.visible[idx] = np.where(win, np.int16(layer), self.visible[idx])
 
-
-_ALL = (slice(None),) * 4
+    @property
+    def light_field(self) -> np.ndarray:
+        """The light reaching the camera."""
+        return self.clean if self.lit is None else self.lit
 
 
 # --------------------------------------------------------------------------------------
@@ -400,12 +496,16 @@ _TEXTURE = {"seed": None, "mean": 0.5, "contrast": 0.2, "beta": 1.0, "cutoff": 0
 
 @dataclass(frozen=True)
 class LayerType:
-    """A layer type: its keys, a checker (spec -> validated params) and a renderer."""
+    """A layer type: its keys, a checker (spec -> validated params) and a renderer.
+
+    ``render(params, grid, comp, layer, lens)`` composites the layer; ``lens`` is None, or
+    the refracting patch the layer is seen through (only for the types in :data:`REFRACTED`).
+    """
 
     name: str
     keys: tuple[str, ...]
     check: Callable[[str, Mapping[str, Any], Grid, int], dict]
-    render: Callable[[dict, Grid, _Compositor, int], None]
+    render: Callable[..., None]
     doc: str = ""
 
 
@@ -424,6 +524,8 @@ def _check_common(where: str, d: Mapping[str, Any], grid: Grid, ranged: bool, or
                 f"{where}: 'depth' is only for scenes without a physical geometry; here depth "
                 "follows each pixel's slope"
             )
+        if "slope" in d:
+            raise ParameterError(f"{where}: give 'slope' or 'slope_range', not both")
         out["slope_range"] = _pair(
             f"{where}.slope_range", d["slope_range"], ordered=ordered, lo=-_MAX_SLOPE, hi=_MAX_SLOPE
         )
@@ -463,95 +565,43 @@ def _key(name: str) -> int:
     return zlib.crc32(name.encode("utf-8"))
 
 
-def _shift_maps(grid: Grid, slope: float):
-    """``p, q, r, w`` of :func:`_texture_views` for a fronto-parallel plane at ``slope``."""
+@dataclass(frozen=True)
+class _Lens:
+    """A thin refracting patch at ``slope``: a ray crossing it at ``(v_l, u_l)`` of its own
+    coordinates leaves towards the camera offset ``(dt, ds) + power ((v_l, u_l) - center)``."""
+
+    slope: float
+    power: float
+    center: tuple[float, float]
+
+    def squeeze(self, m: float) -> float:
+        """``A = 1 + (m_l - m) power``: a layer at slope ``m`` appears magnified ``1 / A``."""
+        return 1.0 + (self.slope - m) * self.power
+
+    def apparent(self, m: float) -> float:
+        """The slope at which a plane at slope ``m`` behind the patch appears through it."""
+        return self.slope - (self.slope - m) / self.squeeze(m)
+
+
+def _plane_maps(grid: Grid, slope: float, lens: _Lens | None = None):
+    """``(p, q, r, w), scale`` of :func:`_texture_views` for a fronto-parallel plane at ``slope``.
+
+    Directly, ``(v0, u0) = (v - m dt, u - m ds)``. Through a lens at slope ``m_l`` (lens
+    coordinates ``v_l = v - m_l dt``, refracted offset ``dt' = dt + k (v_l - c_v)``) the
+    plane is met at ``v0 = v_l + (m_l - m) dt' = A v + (m_l - m - A m_l) dt - (m_l - m) k c_v``
+    with ``A`` = :meth:`_Lens.squeeze`, and likewise along ``u``.
+    """
     dt, ds = grid.offsets()
-    q = np.broadcast_to(-slope * dt[:, None], grid.views).astype(np.float64)
-    w = np.broadcast_to(-slope * ds[None, :], grid.views).astype(np.float64)
-    return np.zeros(grid.views), q, np.ones(grid.views), w
-
-
-def _layer_coords(grid: Grid, p, q, r, w, swap: bool):
-    """Full ``(v0, u0)`` layer coordinates of every sample, shapes broadcastable to 4D."""
-    nv, nu = grid.size
-    a = np.arange(nu if swap else nv, dtype=np.float64)
-    b = np.arange(nv if swap else nu, dtype=np.float64)
-    P, Q, R, W = (x[:, :, None, None] for x in (p, q, r, w))
-    if swap:  # a = u along the last axis, b = v along the third
-        return R * b[:, None] + W, a[None, :] + P * b[:, None] + Q
-    return a[:, None] + P * b[None, :] + Q, R * b[None, :] + W
-
-
-def _paint_texture(params: dict, grid: Grid, comp: _Compositor, layer: int, maps, swap: bool,
-                   slope, extra=None) -> None:
-    """Composite a textured layer seen through the per-view maps ``(p, q, r, w)``."""
-    tex_p = params["texture"]
-    tex = _make_texture(_layer_rng("texture", tex_p["seed"]), tex_p["components"], tex_p["beta"], tex_p["cutoff"])
-    na, nb = (grid.size[1], grid.size[0]) if swap else grid.size
-    value = tex_p["mean"] + tex_p["contrast"] * _texture_views(tex, na, nb, *maps, swap)
-    if extra is not None:
-        value += extra
-    value = value.astype(np.float32)
-    alpha = np.full(value.shape, params["opacity"], dtype=np.float32)
-    if params["extent"] is not None:
-        alpha *= _extent_alpha(params["extent"], *_layer_coords(grid, *maps, swap))
-    comp.over(_ALL, value[..., None] * params["color"].astype(np.float32), alpha,
-              np.broadcast_to(slope, value.shape), layer)
-
-
-def _check_plane(where, d, grid, index):
-    out = _check_common(where, d, grid, ranged=False)
-    out["texture"] = _check_texture(where, d, index)
-    out["extent"] = _check_extent(f"{where}.extent", d.get("extent"), grid)
-    return out
-
-
-def _render_plane(params, grid, comp, layer):
-    _paint_texture(params, grid, comp, layer, _shift_maps(grid, params["slope"]), False, params["slope"])
-
-
-def _check_specular(where, d, grid, index):
-    out = _check_plane(where, d, grid, index)
-    tc, sc = grid.centre
-    out["highlight"] = _checks.number(f"{where}.highlight", d.get("highlight", 0.5), lo=-10, hi=10)
-    out["peak"] = _pair(f"{where}.peak", d.get("peak", [tc, sc]), lo=-1e3, hi=1e3)
-    out["width"] = _checks.number(f"{where}.width", d.get("width", 1.0), lo=0, lo_open=True, hi=1e3)
-    return out
-
-
-def _render_specular(params, grid, comp, layer):
-    t = np.arange(grid.views[0])[:, None] - params["peak"][0]
-    s = np.arange(grid.views[1])[None, :] - params["peak"][1]
-    lobe = params["highlight"] * np.exp(-(t**2 + s**2) / (2.0 * params["width"] ** 2))
-    _paint_texture(params, grid, comp, layer, _shift_maps(grid, params["slope"]), False, params["slope"],
-                   extra=lobe[:, :, None, None])
-
-
-def _check_tilted(where, d, grid, index):
-    if "slope_range" not in d:
-        raise ParameterError(f"{where}: missing required key 'slope_range' = [slope at the first pixel, at the last]")
-    out = _check_common(where, d, grid, ranged=True, ordered=False)  # [at pixel 0, at the last pixel]
-    out["axis"] = _checks.choice(f"{where}.axis", d.get("axis", "u"), ("u", "v"))
-    out["texture"] = _check_texture(where, d, index)
-    out["extent"] = _check_extent(f"{where}.extent", d.get("extent"), grid)
-    a, b = out["slope_range"]
-    n = grid.size[1] if out["axis"] == "u" else grid.size[0]
-    gradient = 0.0 if n == 1 else (b - a) / (n - 1)
-    da, db = grid.offsets() if out["axis"] == "u" else grid.offsets()[::-1]
-    stretch = 1.0 + gradient * db  # along the warped axis, per view
-    if np.any(stretch <= 0):
-        raise ParameterError(
-            f"{where}: slope_range {list(d['slope_range'])} folds the plane over itself in the outer "
-            "views (1 + gradient * view offset <= 0); use a smaller slope change across the image"
-        )
-    worst = out["texture"]["cutoff"] * math.sqrt(1 + (gradient * np.abs(da).max()) ** 2) / stretch.min()
-    if worst >= 0.5:
-        raise ParameterError(
-            f"{where}: with slope_range {list(d['slope_range'])} the texture's cutoff "
-            f"{out['texture']['cutoff']:g} is compressed to {worst:.3g} cycles/pixel in some view, "
-            "beyond Nyquist (0.5); lower 'cutoff' or the slope change"
-        )
-    return out
+    if lens is None:
+        a, ct, cs = 1.0, -slope, -slope
+        ov = ou = 0.0
+    else:
+        a = lens.squeeze(slope)
+        ct = cs = lens.slope - slope - a * lens.slope
+        ov, ou = (-(lens.slope - slope) * lens.power * c for c in lens.center)
+    q = np.broadcast_to(ct * dt[:, None] + ov, grid.views).astype(np.float64)
+    w = np.broadcast_to(cs * ds[None, :] + ou, grid.views).astype(np.float64)
+    return (np.zeros(grid.views), q, np.full(grid.views, a), w), a
 
 
 def _tilted_maps(grid: Grid, a: float, gradient: float, axis: str):
@@ -570,19 +620,131 @@ def _tilted_maps(grid: Grid, a: float, gradient: float, axis: str):
     return tuple(np.broadcast_to(x, grid.views).astype(np.float64) for x in (p, q, r, w))
 
 
-def _render_tilted(params, grid, comp, layer):
+def _layer_coords(grid: Grid, p, q, r, w, swap: bool, scale: float = 1.0):
+    """Full ``(v0, u0)`` layer coordinates of every sample, shapes broadcastable to 4D."""
+    nv, nu = grid.size
+    a = np.arange(nu if swap else nv, dtype=np.float64)
+    b = np.arange(nv if swap else nu, dtype=np.float64)
+    P, Q, R, W = (x[:, :, None, None] for x in (p, q, r, w))
+    if swap:  # a = u along the last axis, b = v along the third
+        return R * b[:, None] + W, scale * a[None, :] + P * b[:, None] + Q
+    return scale * a[:, None] + P * b[None, :] + Q, R * b[None, :] + W
+
+
+def _gradient(params: dict, grid: Grid) -> float:
+    """Slope change per pixel of a tilted surface along its axis."""
     a, b = params["slope_range"]
-    axis = params["axis"]
-    n = grid.size[1] if axis == "u" else grid.size[0]
-    gradient = 0.0 if n == 1 else (b - a) / (n - 1)
+    n = grid.size[1] if params["axis"] == "u" else grid.size[0]
+    return 0.0 if n == 1 else (b - a) / (n - 1)
+
+
+def _surface(params: dict, grid: Grid, lens: _Lens | None = None):
+    """How a flat layer (fronto-parallel at ``slope``, or tilted over ``slope_range``) maps
+    onto the views: ``maps, swap, scale, slope``, ``slope`` a number or a per-sample array
+    (broadcastable to 4D) of the slope it appears at."""
+    if "slope_range" not in params:
+        maps, scale = _plane_maps(grid, params["slope"], lens)
+        return maps, False, scale, params["slope"] if lens is None else lens.apparent(params["slope"])
+    a, axis = params["slope_range"][0], params["axis"]
+    gradient = _gradient(params, grid)
     maps = _tilted_maps(grid, a, gradient, axis)
     v0, u0 = _layer_coords(grid, *maps, swap=axis == "v")
-    slope = a + gradient * (u0 if axis == "u" else v0)
-    _paint_texture(params, grid, comp, layer, maps, axis == "v", slope)
+    return maps, axis == "v", 1.0, a + gradient * (u0 if axis == "u" else v0)
+
+
+def _view_offsets(grid: Grid, lens: _Lens | None):
+    """``(dt, ds)`` each sample's ray leaves towards, shapes broadcastable to 4D: the view's
+    own offset, or through a lens the refracted one."""
+    dt, ds = grid.offsets()
+    dt, ds = dt[:, None, None, None], ds[None, :, None, None]
+    if lens is None:
+        return dt, ds
+    nv, nu = grid.size
+    v_l = np.arange(nv)[None, None, :, None] - lens.slope * dt
+    u_l = np.arange(nu)[None, None, None, :] - lens.slope * ds
+    return dt + lens.power * (v_l - lens.center[0]), ds + lens.power * (u_l - lens.center[1])
+
+
+def _paint_texture(params: dict, grid: Grid, comp: _Compositor, layer: int, lens: _Lens | None, extra=None) -> None:
+    """Composite a textured layer (:func:`_surface`), plus ``extra`` (broadcastable to 4D)."""
+    maps, swap, scale, slope = _surface(params, grid, lens)
+    tex_p = params["texture"]
+    tex = _make_texture(_layer_rng("texture", tex_p["seed"]), tex_p["components"], tex_p["beta"], tex_p["cutoff"])
+    na, nb = (grid.size[1], grid.size[0]) if swap else grid.size
+    value = tex_p["mean"] + tex_p["contrast"] * _texture_views(tex, na, nb, *maps, swap, scale)
+    if extra is not None:
+        value += extra
+    value = value.astype(np.float32)
+    alpha = np.full(value.shape, params["opacity"], dtype=np.float32)
+    if params["extent"] is not None:
+        alpha *= _extent_alpha(params["extent"], *_layer_coords(grid, *maps, swap, scale))
+    comp.over(_ALL, value[..., None] * params["color"].astype(np.float32), alpha,
+              np.broadcast_to(slope, value.shape), layer)
+
+
+def _check_plane(where, d, grid, index):
+    out = _check_common(where, d, grid, ranged=False)
+    out["texture"] = _check_texture(where, d, index)
+    out["extent"] = _check_extent(f"{where}.extent", d.get("extent"), grid)
+    return out
+
+
+def _render_textured(params, grid, comp, layer, lens=None):
+    """A plane or a tilted plane."""
+    _paint_texture(params, grid, comp, layer, lens)
+
+
+def _check_specular(where, d, grid, index):
+    out = _check_plane(where, d, grid, index)
+    tc, sc = grid.centre
+    out["highlight"] = _checks.number(f"{where}.highlight", d.get("highlight", 0.5), lo=-10, hi=10)
+    out["peak"] = _pair(f"{where}.peak", d.get("peak", [tc, sc]), lo=-1e3, hi=1e3)
+    out["width"] = _checks.number(f"{where}.width", d.get("width", 1.0), lo=0, lo_open=True, hi=1e3)
+    return out
+
+
+def _render_specular(params, grid, comp, layer, lens=None):
+    dt, ds = _view_offsets(grid, lens)
+    tc, sc = grid.centre
+    t, s = tc + dt - params["peak"][0], sc + ds - params["peak"][1]
+    lobe = params["highlight"] * np.exp(-(t**2 + s**2) / (2.0 * params["width"] ** 2))
+    _paint_texture(params, grid, comp, layer, lens, extra=lobe)
+
+
+def _check_ramp(where: str, d, grid: Grid, out: dict, cutoff: float) -> None:
+    """The axis of a tilted surface, and that its slope ramp neither folds it over itself
+    nor compresses a pattern of frequency ``cutoff`` beyond Nyquist in any view."""
+    out["axis"] = _checks.choice(f"{where}.axis", d.get("axis", "u"), ("u", "v"))
+    gradient = _gradient(out, grid)
+    da, db = grid.offsets() if out["axis"] == "u" else grid.offsets()[::-1]
+    stretch = 1.0 + gradient * db  # along the warped axis, per view
+    if np.any(stretch <= 0):
+        raise ParameterError(
+            f"{where}: slope_range {list(d['slope_range'])} folds the plane over itself in the outer "
+            "views (1 + gradient * view offset <= 0); use a smaller slope change across the image"
+        )
+    worst = cutoff * math.sqrt(1 + (gradient * np.abs(da).max()) ** 2) / stretch.min()
+    if worst >= 0.5:
+        raise ParameterError(
+            f"{where}: with slope_range {list(d['slope_range'])} the pattern's cutoff "
+            f"{cutoff:g} is compressed to {worst:.3g} cycles/pixel in some view, "
+            "beyond Nyquist (0.5); lower 'cutoff' or the slope change"
+        )
+
+
+def _check_tilted(where, d, grid, index):
+    if "slope_range" not in d:
+        raise ParameterError(f"{where}: missing required key 'slope_range' = [slope at the first pixel, at the last]")
+    out = _check_common(where, d, grid, ranged=True, ordered=False)  # [at pixel 0, at the last pixel]
+    out["texture"] = _check_texture(where, d, index)
+    out["extent"] = _check_extent(f"{where}.extent", d.get("extent"), grid)
+    _check_ramp(where, d, grid, out, out["texture"]["cutoff"])
+    return out
 
 
 def _check_checkerboard(where, d, grid, index):
-    out = _check_common(where, d, grid, ranged=False)
+    tilted = "slope_range" in d
+    out = _check_common(where, d, grid, ranged=tilted, ordered=False)
     nv, nu = grid.size
     out["square"] = _checks.number(f"{where}.square", d.get("square", 8.0), lo=1, hi=1e6)
     out["origin"] = _pair(f"{where}.origin", d.get("origin", [(nv - 1) / 2.0, (nu - 1) / 2.0]), lo=-1e6, hi=1e6)
@@ -594,6 +756,10 @@ def _check_checkerboard(where, d, grid, index):
             f"{where}: square {out['square']:g} px has its fundamental above cutoff {out['cutoff']:g}"
         )
     out["extent"] = _check_extent(f"{where}.extent", d.get("extent"), grid)
+    if tilted:
+        _check_ramp(where, d, grid, out, out["cutoff"])
+    elif "axis" in d:
+        raise ParameterError(f"{where}: 'axis' belongs to a tilted checkerboard (one with 'slope_range')")
     return out
 
 
@@ -610,22 +776,16 @@ def _square_wave(x: np.ndarray, square: float, cutoff: float) -> np.ndarray:
     return terms.sum(axis=0).reshape(np.shape(x))
 
 
-def _render_checkerboard(params, grid, comp, layer):
-    dt, ds = grid.offsets()
-    m = params["slope"]
-    nv, nu = grid.size
+def _render_checkerboard(params, grid, comp, layer, lens=None):
+    maps, swap, scale, slope = _surface(params, grid, lens)
+    v0, u0 = _layer_coords(grid, *maps, swap, scale)
     ov, ou = params["origin"]
-    v0 = np.arange(nv)[None, :] - m * dt[:, None] - ov  # (Nt, Nv)
-    u0 = np.arange(nu)[None, :] - m * ds[:, None] - ou  # (Ns, Nu)
     sq, cut = params["square"], params["cutoff"]
-    pattern = _square_wave(v0, sq, cut)[:, None, :, None] * _square_wave(u0, sq, cut)[None, :, None, :]
+    pattern = _square_wave(v0 - ov, sq, cut) * _square_wave(u0 - ou, sq, cut)
     mid, amp = (params["white"] + params["black"]) / 2.0, (params["white"] - params["black"]) / 2.0
-    value = mid + amp * pattern
-    colour = value[..., None] * params["color"]
-    alpha = params["opacity"] * np.broadcast_to(
-        _extent_alpha(params["extent"], (v0 + ov)[:, None, :, None], (u0 + ou)[None, :, None, :]), value.shape
-    )
-    comp.over(_ALL, colour, alpha, np.full(value.shape, m), layer)
+    value = np.broadcast_to(mid + amp * pattern, grid.shape[:4])
+    alpha = params["opacity"] * np.broadcast_to(_extent_alpha(params["extent"], v0, u0), value.shape)
+    comp.over(_ALL, value[..., None] * params["color"], alpha, np.broadcast_to(slope, value.shape), layer)
 
 
 def checker_masks(params: dict, grid: Grid, view: tuple[int, int], margin: float | None = None):
@@ -634,23 +794,22 @@ def checker_masks(params: dict, grid: Grid, view: tuple[int, int], margin: float
     Parameters
     ----------
     params : dict
-        The validated checkerboard layer (``Scene.layers[i]``).
+        The validated checkerboard layer (``Scene.layers[i]``), flat or tilted.
     view : (int, int)
         ``(t, s)``.
     margin : float, optional
-        Pixels kept clear of every square edge (default a quarter square, at least 1).
+        Pixels (of the layer's own coordinates) kept clear of every square edge (default a
+        quarter square, at least 1).
 
     Returns
     -------
     white, black : ndarray of bool, shape (Nv, Nu)
     """
-    dt, ds = grid.offsets()
-    m = params["slope"]
     sq = params["square"]
     margin = max(1.0, sq / 4.0) if margin is None else margin
+    maps, swap, scale, _ = _surface(params, grid)
+    v0, u0 = (np.broadcast_to(c, grid.shape[:4])[view] for c in _layer_coords(grid, *maps, swap, scale))
     ov, ou = params["origin"]
-    v0 = np.arange(grid.size[0]) - m * dt[view[0]] - ov
-    u0 = np.arange(grid.size[1]) - m * ds[view[1]] - ou
 
     def axis(x):
         pos = np.mod(x, 2.0 * sq)
@@ -658,12 +817,10 @@ def checker_masks(params: dict, grid: Grid, view: tuple[int, int], margin: float
         edge = np.minimum(np.mod(x, sq), sq - np.mod(x, sq))
         return sign, edge > margin
 
-    sv, okv = axis(v0)
-    su, oku = axis(u0)
-    ok = okv[:, None] & oku[None, :]
-    ext = _extent_alpha(params["extent"], (v0 + ov)[:, None], (u0 + ou)[None, :])
-    ok &= np.broadcast_to(np.asarray(ext) >= 1.0, ok.shape)
-    sign = sv[:, None] * su[None, :]
+    sv, okv = axis(v0 - ov)
+    su, oku = axis(u0 - ou)
+    ok = okv & oku & (np.broadcast_to(_extent_alpha(params["extent"], v0, u0), v0.shape) >= 1.0)
+    sign = sv * su
     return ok & (sign > 0), ok & (sign < 0)
 
 
@@ -691,7 +848,7 @@ def _check_particles(where, d, grid, index):
 _EDGE = 0.6
 
 
-def _render_particles(params, grid, comp, layer):
+def _render_particles(params, grid, comp, layer, lens=None):
     """Each particle is a disc (or Gaussian blob of std radius/2) at its own slope, far to near."""
     rng = _layer_rng("particles", params["seed"])
     (m1, m2), (r1, r2), (i1, i2) = params["slope_range"], params["radius"], params["intensity"]
@@ -731,28 +888,60 @@ def _render_particles(params, grid, comp, layer):
         comp.over(idx, np.full((T.size, 1), pi[j]) * params["color"], a[sel], pm[j], layer)
 
 
+def _check_refractor(where, d, grid, index):
+    out = _check_common(where, d, grid, ranged=False)
+    if d.get("extent") is None:
+        raise ParameterError(f"{where}: a refractor needs an 'extent' (its outline)")
+    out["extent"] = _check_extent(f"{where}.extent", d["extent"], grid)
+    out["power"] = _checks.number(f"{where}.power", d.get("power", 0.02), lo=-1, hi=1)
+    out["center"] = _pair(f"{where}.center", d.get("center", out["extent"]["center"]), lo=-1e6, hi=1e6)
+    return out
+
+
+def _render_refractor(params, grid, comp, layer, lens=None):
+    """The layers behind, re-rendered as seen through the patch, composited within its extent."""
+    lens = _Lens(params["slope"], params["power"], params["center"])
+    behind = comp.layers[:layer]
+    kept = None
+    if comp.kept is not None:  # what the patch shows is in focus if it appears in focus
+        kept = frozenset(j for j, (kind, p) in enumerate(behind) if _meets(comp.grid.slope_range, (lens.apparent(p["slope"]),) * 2))
+    sub = _Compositor(grid, comp.background, None, kept, behind)
+    for j, (kind, p) in enumerate(behind):
+        LAYERS[kind].render(p, grid, sub, j, lens)
+    (p_, q, r, w), _ = _plane_maps(grid, params["slope"])
+    alpha = params["opacity"] * np.broadcast_to(_extent_alpha(params["extent"], *_layer_coords(grid, p_, q, r, w, False)),
+                                                grid.shape[:4])
+    tint = params["color"].astype(np.float32)
+    comp.over(_ALL, sub.clean * tint, alpha, sub.slopes, layer, reference=None if sub.ref is None else sub.ref * tint)
+
+
+#: Layer types a refracting patch can show behind it (their maps stay affine through it).
+REFRACTED = ("plane", "specular", "checkerboard")
+
 _SLOPED = ("slope",)
 _TEX_KEYS = tuple(_TEXTURE)
 
 #: Layer types by name.
 LAYERS: dict[str, LayerType] = {
     "plane": LayerType(
-        "plane", _COMMON + _SLOPED + _TEX_KEYS + ("extent",), _check_plane, _render_plane,
+        "plane", _COMMON + _SLOPED + _TEX_KEYS + ("extent",), _check_plane, _render_textured,
         "Textured Lambertian fronto-parallel plane at 'slope' (or 'depth' with a physical geometry). "
         "Texture: seed, mean (0.5), contrast (std, 0.2), beta (amplitude spectrum 1/f**beta, 1.0), "
         "cutoff (cycles/px, 0.4), components (256). Optional color (per channel), opacity, extent "
         "{shape='rect'|'disc', center=[v,u], size=[h,w] | radius, softness=1} in the layer's own pixels.",
     ),
     "tilted": LayerType(
-        "tilted", _COMMON + ("slope_range", "axis") + _TEX_KEYS + ("extent",), _check_tilted, _render_tilted,
+        "tilted", _COMMON + ("slope_range", "axis") + _TEX_KEYS + ("extent",), _check_tilted, _render_textured,
         "Textured plane whose slope varies linearly along 'axis' ('u' or 'v') of its own coordinates: "
         "slope_range = [slope at pixel 0, slope at the last pixel]. Texture and extent as for 'plane'.",
     ),
     "checkerboard": LayerType(
-        "checkerboard", _COMMON + _SLOPED + ("square", "origin", "white", "black", "cutoff", "extent"),
+        "checkerboard", _COMMON + ("slope", "slope_range", "axis", "square", "origin", "white", "black", "cutoff",
+                                   "extent"),
         _check_checkerboard, _render_checkerboard,
-        "Band-limited checkerboard at 'slope': square (px, 8), origin=[v,u] (a square corner, "
-        "default the image centre), white (0.9), black (0.1), cutoff (cycles/px, 0.45), extent.",
+        "Band-limited checkerboard at 'slope', or tilted like 'tilted' (slope_range, axis): square (px, 8), "
+        "origin=[v,u] (a square corner, default the image centre), white (0.9), black (0.1), cutoff "
+        "(cycles/px, 0.45), extent.",
     ),
     "particles": LayerType(
         "particles", _COMMON + ("slope_range", "count", "density", "radius", "intensity", "shape", "seed"),
@@ -767,8 +956,15 @@ LAYERS: dict[str, LayerType] = {
         "Non-Lambertian plane: a 'plane' plus highlight * exp(-|(t,s) - peak|^2 / (2 width^2)), "
         "a brightness that changes from view to view (peak in view indices, default the centre).",
     ),
+    "refractor": LayerType(
+        "refractor", _COMMON + _SLOPED + ("extent", "power", "center"), _check_refractor, _render_refractor,
+        "Thin refracting patch (a lens) at 'slope' within 'extent' (required): the layers behind it "
+        "(plane, specular, checkerboard) are seen through it, a ray crossing it at (v_l, u_l) bent by "
+        "power * ((v_l, u_l) - center) camera steps (power per pixel, 0.02; center default the extent's). "
+        "A plane at slope m behind appears magnified 1/A at slope m_l - (m_l - m)/A, A = 1 + (m_l - m) power. "
+        "color tints what it shows.",
+    ),
 }
-
 
 # --------------------------------------------------------------------------------------
 # effects
@@ -779,7 +975,7 @@ Streams = Callable[[str], np.random.Generator]
 
 @dataclass(frozen=True, eq=False)
 class Context:
-    """What an effect may know about the scene besides the signal.
+    """What a camera effect may know about the scene besides the signal.
 
     Attributes
     ----------
@@ -788,43 +984,41 @@ class Context:
         Slope of the visible surface (NaN where only the background shows).
     visible : ndarray (Nt, Ns, Nv, Nu), int16
         Index of the visible layer (-1: background).
-    layer_depths : tuple of (float or None)
-        Each layer's ``depth`` key (None: from its slope through ``grid.geometry``).
     """
 
     grid: Grid
     slopes: np.ndarray
     visible: np.ndarray
-    layer_depths: tuple
 
-    def depth(self) -> np.ndarray:
-        """Distance of the visible surface per sample, float64; ``inf`` for the background."""
-        z = np.full(self.slopes.shape, np.inf)
-        for i, d in enumerate(self.layer_depths):
-            sel = self.visible == i
-            if not sel.any():
-                continue
-            if d is not None:
-                z[sel] = d
-            else:
-                z[sel] = depth_from_slope(self.slopes[sel].astype(np.float64), self.grid.geometry)
-        return z
+
+#: The default of an effect key that has none: the scene must give it.
+REQUIRED = type("Required", (), {"__repr__": lambda self: "REQUIRED"})()
+
+#: Effect stages: the medium acts on each layer's light, the camera on the composited field.
+STAGES = ("medium", "camera")
 
 
 @dataclass(frozen=True)
 class Effect:
-    """An effect type: its keys with defaults (``None``: required), a checker and the model.
+    """An effect type: its keys with defaults (:data:`REQUIRED`: no default), a checker and the model.
 
-    ``apply(x, params, streams, ctx)`` gets the signal ``x`` (Nt, Ns, Nv, Nu, C) float32 and
-    returns the new one; ``streams(component)`` gives the random generator of one noise
-    component of this effect occurrence.
+    A ``camera`` effect's ``apply(x, params, streams, ctx)`` gets the signal ``x`` (Nt, Ns,
+    Nv, Nu, C) float32 and returns the new one; ``streams(component)`` gives the random
+    generator of one noise component of this effect occurrence. A ``medium`` effect's
+    ``apply(colour, params, z, rays)`` gets one layer's light (..., C) at depths ``z``
+    (broadcastable to ...), ``rays()`` their rays (:func:`gpulf.medium.rays`).
+
+    ``reference`` is the part of the effect that :attr:`Rendered.reference` keeps, with the
+    same arguments but no streams (``None``: the effect is left out of it entirely, as noise is).
     """
 
     name: str
     defaults: Mapping[str, Any]
     check: Callable[[str, dict, Grid], dict]
-    apply: Callable[[np.ndarray, dict, Streams, Context], np.ndarray]
+    apply: Callable[..., np.ndarray]
     doc: str = ""
+    stage: str = "camera"
+    reference: Callable[..., np.ndarray] | None = None
 
 
 def _check_gaussian(where, d, grid):
@@ -841,32 +1035,27 @@ def _apply_gaussian(x, p, streams, ctx):
 
 
 def _check_lowlight(where, d, grid):
-    levels = d["levels"]
     return {
         "photons": _checks.number(f"{where}.photons", d["photons"], lo=0, lo_open=True, hi=1e9),
         "read_noise": _checks.number(f"{where}.read_noise", d["read_noise"], lo=0, hi=1e9),
         "gain": _checks.number(f"{where}.gain", d["gain"], lo=0, lo_open=True, hi=1e6),
-        "levels": None if levels == 0 else _checks.number(f"{where}.levels", levels, lo=2, hi=2**24, integer=True),
         "salt_pepper": _checks.number(f"{where}.salt_pepper", d["salt_pepper"], lo=0, hi=1),
     }
 
 
 def _apply_lowlight(x, p, streams, ctx):
-    """Fig. 14 camera: shot noise, read noise, gain, saturation, quantization, salt and pepper.
+    """Fig. 14 camera: shot noise, read noise, gain, saturation, salt and pepper.
 
     Expected electrons are ``photons * x`` (``x`` clipped at 0); Poisson shot noise, then
     Gaussian read noise of ``read_noise`` electrons; the digital value ``gain * e / photons``
-    (full scale 1 at gain 1) saturates to [0, 1], is quantized to ``levels`` levels, and a
-    fraction ``salt_pepper`` of samples becomes 0 or 1 with equal odds.
+    (full scale 1 at gain 1) saturates to [0, 1], and a fraction ``salt_pepper`` of samples
+    becomes 0 or 1 with equal odds. Quantisation is the ``quantise`` effect after it.
     """
     photons = p["photons"]
     electrons = streams("shot").poisson(photons * np.maximum(x, 0.0).astype(np.float64))
     if p["read_noise"] > 0:
         electrons = electrons + p["read_noise"] * streams("read").standard_normal(x.shape)
     y = np.clip(p["gain"] * electrons / photons, 0.0, 1.0)
-    if p["levels"] is not None:
-        q = p["levels"] - 1
-        y = np.round(y * q) / q
     if p["salt_pepper"] > 0:
         rng = streams("salt_pepper")
         hit = rng.random(x.shape) < p["salt_pepper"]
@@ -875,23 +1064,71 @@ def _apply_lowlight(x, p, streams, ctx):
     return y.astype(np.float32)
 
 
+def _reference_lowlight(x, p, ctx):
+    """The camera's deterministic response: gain, then saturation at full scale."""
+    return np.clip(np.float32(p["gain"]) * np.maximum(x, 0.0), 0.0, 1.0).astype(np.float32)
+
+
+def _check_quantise(where, d, grid):
+    return {"levels": _checks.number(f"{where}.levels", d["levels"], lo=2, hi=2**24, integer=True)}
+
+
+def _apply_quantise(x, p, streams, ctx):
+    """An ADC of ``levels`` levels over [0, 1]: clip, then round to the nearest level."""
+    q = p["levels"] - 1
+    return (np.round(np.clip(x.astype(np.float64), 0.0, 1.0) * q) / q).astype(np.float32)
+
+
 def _check_backscatter(where, d, grid):
     out = {
         "attenuation": _channels_value(f"{where}.attenuation", d["attenuation"], grid.channels, lo=0, hi=1e6),
         "veil": _channels_value(f"{where}.veil", d["veil"], grid.channels, lo=0, hi=1),
+        "light": None,
     }
+    if d["light"] is not None:
+        out["light"] = _check_lamp(f"{where}.light", d["light"], grid)
     return out
 
 
-def _apply_backscatter(x, p, streams, ctx):
-    """Turbid medium: ``x exp(-c z) + veil (1 - exp(-c z))`` with ``z`` the surface's distance."""
+_LAMP_KEYS = ("position", "direction", "half_angle", "edge", "strength")
+
+
+def _check_lamp(where: str, d: Any, grid: Grid) -> medium.Lamp:
+    d = _table(where, d)
+    _keys(where, d, _LAMP_KEYS, required=("position", "strength"))
+    if grid.geometry is None:
+        raise ParameterError(
+            f"{where}: a lamp needs the rays of the views: give [geometry] spacing, focal and pitch"
+        )
+    position = _checks.vector(f"{where}.position", d["position"], 3, lo=-1e6, hi=1e6)
+    direction = np.asarray(_checks.vector(f"{where}.direction", d.get("direction", [0.0, 0.0, 1.0]), 3,
+                                          lo=-1e6, hi=1e6))
+    norm = float(np.linalg.norm(direction))
+    if norm == 0:
+        raise ParameterError(f"{where}.direction must not be the zero vector")
+    lamp = medium.Lamp(
+        position=position,
+        direction=tuple(float(x) for x in direction / norm),
+        half_angle=math.radians(_checks.number(f"{where}.half_angle", d.get("half_angle", 30.0), lo=0.5, hi=80)),
+        edge=math.radians(_checks.number(f"{where}.edge", d.get("edge", 3.0), lo=0.1, hi=30)),
+        strength=_channels_value(f"{where}.strength", d["strength"], grid.channels, lo=0, hi=1e6),
+    )
+    medium.check_clear(lamp, grid.geometry, grid.views, where)
+    return lamp
+
+
+def _apply_backscatter(colour, p, z, rays):
+    """Turbid water in front of a layer: ``colour T(z) + veil (1 - T(z)) + S(z)`` (:mod:`gpulf.medium`)."""
     c = p["attenuation"]
-    if not np.any(c > 0):
-        return x
-    z = ctx.depth()[..., None]
-    with np.errstate(invalid="ignore"):
-        att = np.where(c > 0, np.exp(-c * z), 1.0)  # c = 0 and z = inf: no medium, no loss
-    return (x * att + p["veil"] * (1.0 - att)).astype(np.float32)
+    out = colour * medium.transmittance(c, z) + medium.ambient(c, p["veil"], z)
+    if p["light"] is not None:
+        out = out + medium.lamp_scatter(p["light"], c, rays(), z)
+    return out.astype(np.float32)
+
+
+def _reference_backscatter(colour, p, z):
+    """The water's attenuation alone: what it scatters is rejected, not content."""
+    return (colour * medium.transmittance(p["attenuation"], z)).astype(np.float32)
 
 
 def _check_vignetting(where, d, grid):
@@ -902,7 +1139,7 @@ def _check_vignetting(where, d, grid):
     }
 
 
-def _apply_vignetting(x, p, streams, ctx):
+def _vignetting(x, p, ctx):
     """Gain ``(1 - strength rho^power)(1 - view_strength sigma^2)``.
 
     ``rho`` is the pixel's distance from the image centre over the corner's distance, and
@@ -920,28 +1157,44 @@ def _apply_vignetting(x, p, streams, ctx):
     return (x * gain[..., None]).astype(np.float32)
 
 
+def _apply_vignetting(x, p, streams, ctx):
+    return _vignetting(x, p, ctx)
+
+
 #: Effect types by name.
 EFFECTS: dict[str, Effect] = {
     "gaussian": Effect(
-        "gaussian", {"sigma": None, "clip": False}, _check_gaussian, _apply_gaussian,
+        "gaussian", {"sigma": REQUIRED, "clip": False}, _check_gaussian, _apply_gaussian,
         "Additive white Gaussian noise: sigma (fraction of full scale, scalar or per channel); "
         "clip (false) clips the result to [0, 1].",
     ),
     "lowlight": Effect(
-        "lowlight", {"photons": None, "read_noise": 0.0, "gain": 1.0, "levels": 0, "salt_pepper": 0.0},
+        "lowlight", {"photons": REQUIRED, "read_noise": 0.0, "gain": 1.0, "salt_pepper": 0.0},
         _check_lowlight, _apply_lowlight,
         "Low-light camera (Fig. 14): photons (electrons at full scale), read_noise (electrons), gain, "
-        "levels (quantization levels, e.g. 2**bits; 0 = none), salt_pepper (density in [0, 1]).",
+        "salt_pepper (density in [0, 1]); follow it with 'quantise' for the ADC. The reference keeps "
+        "the gain and the saturation.",
+        reference=_reference_lowlight,
+    ),
+    "quantise": Effect(
+        "quantise", {"levels": REQUIRED}, _check_quantise, _apply_quantise,
+        "Quantisation to 'levels' levels over [0, 1] (e.g. 2**bits), clipping first. No randomness.",
     ),
     "backscatter": Effect(
-        "backscatter", {"attenuation": None, "veil": None}, _check_backscatter, _apply_backscatter,
-        "Turbid medium (Figs. 22-24): attenuation c (per unit depth) and veil B_inf (scalar or per "
-        "channel); each pixel's depth comes from its visible layer's 'depth' or the geometry.",
+        "backscatter", {"attenuation": REQUIRED, "veil": 0.0, "light": None}, _check_backscatter, _apply_backscatter,
+        "Turbid water (Figs. 22-24), applied to each layer at its own depth before compositing: "
+        "attenuation c (per unit length, per channel), veil (ambient light scattered by the water, its "
+        "level at infinite depth, per channel, 0), light (optional lamp lighting the water column: "
+        "position [x,y,z], direction [0,0,1], half_angle (deg, 30), edge (deg, 3), strength per channel; "
+        "needs the physical geometry). Depths come from each layer's 'depth' or the geometry. The "
+        "reference keeps the attenuation. No randomness.",
+        stage="medium", reference=_reference_backscatter,
     ),
     "vignetting": Effect(
         "vignetting", {"strength": 0.3, "power": 2.0, "view_strength": 0.0}, _check_vignetting, _apply_vignetting,
         "Radial falloff: strength (at the image corner), power, view_strength (extra falloff of the "
-        "outer views, as in lenslet cameras). No randomness.",
+        "outer views, as in lenslet cameras). Kept in the reference. No randomness.",
+        reference=_vignetting,
     ),
 }
 
@@ -963,7 +1216,7 @@ _SCENE_KEYS = ("name", "description", "seed", "background", "geometry", "layers"
 
 @dataclass(frozen=True, eq=False)
 class Scene:
-    """A validated scene. Build it with :meth:`from_dict`, :meth:`from_toml` or :func:`load_scene`.
+    """A validated scene. Build it with :meth:`from_dict`, :meth:`from_file` or :func:`load_scene`.
 
     Attributes
     ----------
@@ -971,7 +1224,7 @@ class Scene:
     layers : tuple of (str, dict)
         ``(type, validated parameters)``, back to front.
     effects : tuple of (str, dict)
-        ``(type, validated parameters)``, in the order they apply.
+        ``(type, validated parameters)``, in the order they apply (the medium first).
     background : ndarray (C,)
     seed : int
         Default render seed.
@@ -991,7 +1244,7 @@ class Scene:
 
     @classmethod
     def from_dict(cls, spec: Mapping[str, Any]) -> Scene:
-        """Validate a scene spec (the structure of the TOML file) and build the scene.
+        """Validate a scene spec (the structure of the TOML or JSON file) and build the scene.
 
         Raises
         ------
@@ -1004,9 +1257,10 @@ class Scene:
         _keys("scene", spec, _SCENE_KEYS, required=("geometry",))
         grid = _check_grid(spec["geometry"])
         layers = _check_list("layers", spec.get("layers", []), lambda w, d, i: _check_layer(w, d, grid, i))
-        effects = _check_list("effects", spec.get("effects", []), lambda w, d, i: _check_effect(w, d, grid))
-        if any(kind == "backscatter" for kind, _ in effects):
+        effects = _check_effects(spec.get("effects", []), grid)
+        if any(EFFECTS[kind].stage == "medium" for kind, _ in effects):
             _check_depths(layers, grid)
+        _check_refractors(layers, effects, grid)
         return cls(
             grid=grid,
             layers=tuple(layers),
@@ -1019,9 +1273,9 @@ class Scene:
         )
 
     @classmethod
-    def from_toml(cls, path: str | os.PathLike) -> Scene:
-        """Read a scene from a TOML file (see the module docstring for the format)."""
-        return cls.from_dict(_read_toml(Path(path)))
+    def from_file(cls, path: str | os.PathLike) -> Scene:
+        """Read a scene from a JSON (``.json``) or TOML (any other name) file (``docs/scenes.md``)."""
+        return cls.from_dict(_read_scene(Path(path)))
 
     def to_dict(self) -> dict:
         """The spec this scene was built from (a copy)."""
@@ -1055,9 +1309,23 @@ def _check_effect(where: str, d: Mapping[str, Any], grid: Grid) -> tuple[str, di
     kind = _checks.choice(f"{where}.type", d["type"], EFFECTS)
     eff = EFFECTS[kind]
     where = f"{where} ({kind})"
-    _keys(where, d, ("type", *eff.defaults), required=[k for k, v in eff.defaults.items() if v is None])
+    _keys(where, d, ("type", *eff.defaults), required=[k for k, v in eff.defaults.items() if v is REQUIRED])
     merged = {**eff.defaults, **{k: v for k, v in d.items() if k != "type"}}
     return kind, eff.check(where, merged, grid)
+
+
+def _check_effects(effects: Any, grid: Grid) -> list:
+    """Each effect, and their order: the medium acts on the light before the camera records it."""
+    checked = _check_list("effects", effects, lambda w, d, i: _check_effect(w, d, grid))
+    camera = [kind for kind, _ in checked if EFFECTS[kind].stage == "camera"]
+    first = next((i for i, (kind, _) in enumerate(checked) if EFFECTS[kind].stage == "camera"), len(checked))
+    for i, (kind, _) in enumerate(checked[first:], first):
+        if EFFECTS[kind].stage == "medium":
+            raise ParameterError(
+                f"effects[{i}] ({kind}): the medium acts on the light before the camera records it; "
+                f"list it before the camera effects ({', '.join(camera)})"
+            )
+    return checked
 
 
 def _check_depths(layers: list, grid: Grid, purpose: str = "the backscatter effect") -> None:
@@ -1076,29 +1344,59 @@ def _check_depths(layers: list, grid: Grid, purpose: str = "the backscatter effe
             raise ParameterError(f"layers[{i}] ({kind}): {exc}") from None
 
 
-def _read_toml(path: Path) -> dict:
+def _check_refractors(layers: list, effects: list, grid: Grid) -> None:
+    """What a refracting patch may show: flat layers, neither inverted nor aliased, no water."""
+    for i, (kind, p) in enumerate(layers):
+        if kind != "refractor":
+            continue
+        where = f"layers[{i}] (refractor)"
+        if any(EFFECTS[e].stage == "medium" for e, _ in effects):
+            raise ParameterError(f"{where}: a refracting patch in a participating medium is not modelled")
+        lens = _Lens(p["slope"], p["power"], p["center"])
+        for j, (behind, q) in enumerate(layers[:i]):
+            if behind not in REFRACTED or "slope_range" in q:
+                raise ParameterError(
+                    f"{where}: layers[{j}] ({behind}) lies behind it; a refractor shows only flat "
+                    f"{', '.join(REFRACTED)} layers behind it (list the others in front of it)"
+                )
+            a = lens.squeeze(q["slope"])
+            cutoff = q["texture"]["cutoff"] if "texture" in q else q["cutoff"]
+            if not 0.2 <= a <= 5.0 or cutoff * a >= 0.5:
+                raise ParameterError(
+                    f"{where}: through power {p['power']:g}, layers[{j}] at slope {q['slope']:g} would appear "
+                    f"magnified {1 / a if a else math.inf:.3g}x (its pattern at {cutoff * a:.3g} cycles/px); "
+                    "allowed: magnification 0.2x to 5x, patterns below Nyquist (0.5)"
+                )
+
+
+def _read_scene(path: Path) -> dict:
     if not path.is_file():
         raise InputFileNotFoundError(f"scene file not found: {path}")
+    json_file = path.suffix.lower() == ".json"
+    kind = "JSON" if json_file else "TOML"
     try:
+        if json_file:
+            return json.loads(path.read_text(encoding="utf-8"))
         with open(path, "rb") as fh:
             return tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise FormatError(f"{path}: not valid TOML: {exc}") from None
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
+        raise FormatError(f"{path}: not valid {kind}: {exc}") from None
     except UnicodeDecodeError as exc:
-        raise FormatError(f"{path}: not valid TOML (not UTF-8 text: {exc.reason} at byte {exc.start})") from None
-
-
-def _scene_dir():
-    return resources.files("gpulf") / "scenes"
+        raise FormatError(f"{path}: not valid {kind} (not UTF-8 text: {exc.reason} at byte {exc.start})") from None
 
 
 def builtin_scenes() -> list[str]:
     """Names of the scenes shipped with gpulf (``gpulf/scenes/*.toml``)."""
-    return sorted(p.name[:-5] for p in _scene_dir().iterdir() if p.name.endswith(".toml"))
+    return scenes.names()
+
+
+def _builtin(name: str) -> dict:
+    with scenes.path(name) as real:
+        return _read_scene(real)
 
 
 def load_scene(source: str | os.PathLike | Mapping[str, Any] | Scene) -> Scene:
-    """A :class:`Scene` from a dict, a TOML path, or the name of a built-in scene.
+    """A :class:`Scene` from a dict, a TOML or JSON path, or the name of a built-in scene.
 
     A string that is not an existing file but names a built-in scene (``"demo"``,
     see :func:`builtin_scenes`) loads that scene.
@@ -1111,14 +1409,12 @@ def load_scene(source: str | os.PathLike | Mapping[str, Any] | Scene) -> Scene:
         raise ParameterTypeError(f"scene must be a dict, a path or a built-in name, got {type(source).__name__}")
     path = Path(source)
     if not path.exists() and isinstance(source, str) and source in builtin_scenes():
-        res = _scene_dir() / f"{source}.toml"
-        with resources.as_file(res) as real:
-            return Scene.from_toml(real)
+        return Scene.from_dict(_builtin(source))
     if not path.exists():
         raise InputFileNotFoundError(
             f"scene file not found: {path} (nor a built-in scene: {', '.join(builtin_scenes())})"
         )
-    return Scene.from_toml(path)
+    return Scene.from_file(path)
 
 
 def _merge(base: dict, over: Mapping[str, Any]) -> dict:
@@ -1135,9 +1431,7 @@ def demo_scene(**overrides: Any) -> Scene:
     Tables merge key by key and lists replace: ``demo_scene(geometry={"size": [64, 64]})``
     keeps the demo's views; ``demo_scene(effects=[])`` renders it without noise.
     """
-    with resources.as_file(_scene_dir() / "demo.toml") as real:
-        spec = _read_toml(real)
-    return Scene.from_dict(_merge(spec, overrides))
+    return Scene.from_dict(_merge(_builtin("demo"), overrides))
 
 
 # --------------------------------------------------------------------------------------
@@ -1152,11 +1446,17 @@ class Rendered:
     Attributes
     ----------
     clean : ndarray (Nt, Ns, Nv, Nu, C), float32
-        The noiseless light field, in [0, 1].
+        Every layer composited as it is, without any effect, in [0, 1].
     observed : ndarray (Nt, Ns, Nv, Nu, C), float32
-        After the scene's effects (unclipped Gaussian noise may leave [0, 1]).
+        What the camera records: the medium applied to each layer, then the camera effects
+        (unclipped Gaussian noise may leave [0, 1]).
+    reference : ndarray (Nt, Ns, Nv, Nu, C), float32, or None
+        What a focus filter is scored against (module docstring): the layers in focus through
+        the deterministic part of the effects. None when the scene has no
+        ``geometry.slope_range``.
     slopes : ndarray (Nt, Ns, Nv, Nu), float32
-        Ground truth: slope of the visible surface (NaN where only the background shows).
+        Ground truth: slope of the visible surface (NaN where only the background shows;
+        through a refracting patch, the slope at which what it shows appears).
     visible : ndarray (Nt, Ns, Nv, Nu), int16
         Index of the visible layer (-1: background).
     scene : Scene
@@ -1165,11 +1465,13 @@ class Rendered:
     meta : dict
         ``layer_names``; ``checker_masks``: for each checkerboard layer index, the
         ``(white, black)`` boolean masks (Nv, Nu) of the centre view where it is visible,
-        clear of square edges (for :func:`gpulf.metrics.cnr`).
+        clear of square edges (for :func:`gpulf.metrics.cnr`); ``timings``: wall seconds of
+        the layers (``layers_s``) and of each effect (``effects``: ``index, type, seconds``).
     """
 
     clean: np.ndarray
     observed: np.ndarray
+    reference: np.ndarray | None
     slopes: np.ndarray
     visible: np.ndarray
     scene: Scene
@@ -1181,28 +1483,55 @@ class Rendered:
 
         Needs a ``depth`` on every layer or a physical geometry (else ``ParameterError``).
         """
-        _check_depths(list(self.scene.layers), self.scene.grid, "a depth map")
-        return _context(self.scene, self.slopes, self.visible).depth()
+        layers = list(self.scene.layers)
+        _check_depths(layers, self.scene.grid, "a depth map")
+        z = np.full(self.slopes.shape, np.inf)
+        for i, (_, p) in enumerate(layers):
+            sel = (self.visible == i) & np.isfinite(self.slopes)
+            if p["depth"] is not None:
+                z[sel] = p["depth"]
+            elif sel.any():
+                z[sel] = depth_from_slope(self.slopes[sel].astype(np.float64), self.scene.grid.geometry)
+        return z
+
+    def cnr(self, img) -> float | None:
+        """Contrast-to-noise ratio (:func:`gpulf.metrics.cnr`) of a centre-view image over the
+        squares of every checkerboard shown there, pooled; None when no checkerboard is shown.
+
+        Parameters
+        ----------
+        img : array_like (Nv, Nu) or (Nv, Nu, C)
+        """
+        white = black = None
+        for w, b in self.meta["checker_masks"].values():
+            white = w if white is None else white | w
+            black = b if black is None else black | b
+        if white is None or not white.any() or not black.any():
+            return None
+        return metrics.cnr(img, white, black)
 
     def lightfield(self, which: str = "observed") -> LightField:
-        """A :class:`~gpulf.lightfield.LightField` of the observed (or clean) samples.
+        """A :class:`~gpulf.lightfield.LightField` of the observed (or clean, or reference) samples.
 
         ``meta["slopes"]`` holds the centre view's ground-truth slope map (Nv, Nu).
         """
-        which = _checks.choice("which", which, ("observed", "clean"))
-        data = self.observed if which == "observed" else self.clean
+        which = _checks.choice("which", which, ("observed", "clean", "reference"))
+        data = getattr(self, which)
+        if data is None:
+            raise ParameterError("lightfield('reference'): the scene has no geometry.slope_range")
         ct, cs = ((n - 1) // 2 for n in self.scene.grid.views)
         meta = {"source": f"gpulf.simulate scene {self.scene.name!r}", "seed": self.seed,
                 "slopes": self.slopes[ct, cs], "scene": self.scene.to_dict()}
         return LightField(data=data, geometry=self.scene.grid.geometry, meta=meta)
 
 
-def _context(scene: Scene, slopes: np.ndarray, visible: np.ndarray) -> Context:
-    return Context(scene.grid, slopes, visible, tuple(p["depth"] for _, p in scene.layers))
+def _meets(slope_range, slopes) -> bool:
+    lo, hi = slope_range
+    return slopes[1] >= lo and slopes[0] <= hi
 
 
 def render(scene: Scene | Mapping[str, Any] | str | os.PathLike, seed: int | None = None) -> Rendered:
-    """Render a scene: composite its layers, then apply its effects in order.
+    """Render a scene: composite its layers through the medium, then apply the camera effects.
 
     Parameters
     ----------
@@ -1220,36 +1549,46 @@ def render(scene: Scene | Mapping[str, Any] | str | os.PathLike, seed: int | Non
     scene = load_scene(scene)
     seed = scene.seed if seed is None else _seed("seed", seed)
     grid = scene.grid
-    comp = _Compositor(grid, scene.background)
+    staged = [(i, kind, p) for i, (kind, p) in enumerate(scene.effects)]
+    water = [e for e in staged if EFFECTS[e[1]].stage == "medium"]
+    light = _Light(water, grid, scene.layers) if water else None
+    kept = None
+    if grid.slope_range is not None:
+        kept = frozenset(i for i, (kind, p) in enumerate(scene.layers) if _meets(grid.slope_range, _layer_slopes(kind, p)))
+    t0 = time.perf_counter()
+    comp = _Compositor(grid, scene.background, light, kept, scene.layers)
     for i, (kind, params) in enumerate(scene.layers):
         LAYERS[kind].render(params, grid, comp, i)
-    clean = np.clip(comp.colour, 0.0, 1.0)
-    ctx = _context(scene, comp.slopes, comp.visible)
-    observed = _run_effects(clean, scene.effects, seed, ctx)
-    if observed is clean:
+    timings = {"layers_s": time.perf_counter() - t0 - (sum(light.seconds) if light else 0.0), "effects": []}
+    if light:
+        timings["effects"] += [{"index": i, "type": kind, "seconds": s} for (i, kind, _), s in zip(water, light.seconds)]
+    clean = np.clip(comp.clean, 0.0, 1.0)
+    ctx = Context(grid, comp.slopes, comp.visible)
+    camera = [e for e in staged if EFFECTS[e[1]].stage == "camera"]
+    observed = _run_effects(comp.light_field, camera, seed, ctx, timings["effects"])
+    if observed is clean or observed is comp.clean:
         observed = clean.copy()
-    return Rendered(clean=clean, observed=observed, slopes=comp.slopes, visible=comp.visible, scene=scene,
-                    seed=seed, meta=_meta(scene, comp.visible))
+    reference = None
+    if comp.ref is not None:
+        reference = comp.ref
+        for _, kind, p in camera:
+            if EFFECTS[kind].reference is not None:
+                reference = EFFECTS[kind].reference(reference, p, ctx)
+    return Rendered(clean=clean, observed=observed, reference=reference, slopes=comp.slopes, visible=comp.visible,
+                    scene=scene, seed=seed, meta={**_meta(scene, comp.visible), "timings": timings})
 
 
-def _run_effects(x: np.ndarray, effects, seed: int, ctx: Context) -> np.ndarray:
-    """Apply validated ``(type, params)`` effects in order, each on its own seed streams."""
+def _run_effects(x: np.ndarray, effects, seed: int, ctx: Context, timings: list | None = None) -> np.ndarray:
+    """Apply validated camera effects ``(index, type, params)`` in order, each on its own streams."""
     seen: dict[str, int] = {}
-    for kind, params in effects:
+    for i, kind, params in effects:
         k = seen.get(kind, 0)
         seen[kind] = k + 1
+        t0 = time.perf_counter()
         x = EFFECTS[kind].apply(x, params, _effect_streams(seed, kind, k), ctx)
+        if timings is not None:
+            timings.append({"index": i, "type": kind, "seconds": time.perf_counter() - t0})
     return x
-
-
-@dataclass(frozen=True, eq=False)
-class _DepthMap(Context):
-    """A context whose depth is a given per-sample map: a capture has no layers to ask."""
-
-    depth_map: np.ndarray | None = None
-
-    def depth(self) -> np.ndarray:
-        return self.depth_map
 
 
 def _sample_map(name: str, value: Any, shape4: tuple[int, ...]) -> np.ndarray:
@@ -1265,7 +1604,7 @@ def _sample_map(name: str, value: Any, shape4: tuple[int, ...]) -> np.ndarray:
 
 
 def _capture_depth(shape4, geometry: Geometry | None, slopes, depth) -> np.ndarray:
-    """Per-sample distance for the backscatter effect, from ``depth`` or ``slopes`` + geometry."""
+    """Per-sample distance for the medium, from ``depth`` or ``slopes`` + geometry."""
     if depth is not None:
         if slopes is not None:
             raise ParameterError("apply_effects: give depth or slopes (with a geometry), not both")
@@ -1297,13 +1636,15 @@ def apply_effects(
     depth=None,
     geometry: Geometry | None = None,
 ) -> np.ndarray:
-    """Apply scene effects (noise, low light, backscatter, vignetting) to an existing light field.
+    """Apply scene effects (noise, low light, quantisation, water, vignetting) to an existing light field.
 
     The effects are those of a scene's ``[[effects]]`` (:data:`EFFECTS`), validated the same
     way and drawing from the same per-effect streams as :func:`render`: for a render ``r`` of
-    a scene whose layers give depths, ``apply_effects(r.clean, effects, r.seed,
-    depth=r.depth())`` equals ``r.observed``. This is how a real capture is degraded in a
-    controlled way.
+    a scene without a medium, ``apply_effects(r.clean, effects, r.seed)`` equals
+    ``r.observed`` bit for bit. This is how a real capture is degraded in a controlled way.
+    A capture has one surface per sample, so the medium acts on each sample at that
+    surface's distance; a render, whose samples can mix layers at edges, applies it to each
+    layer first (the two agree wherever a sample sees one opaque layer).
 
     Parameters
     ----------
@@ -1318,12 +1659,12 @@ def apply_effects(
     slopes : array_like (Nv, Nu) or (Nt, Ns, Nv, Nu), optional
         Slope (pixels per camera step) of the visible surface, NaN for open background at
         infinity. A (Nv, Nu) map (e.g. ground truth of the centre view) serves every view,
-        ignoring parallax. With a geometry it gives the distances of the backscatter effect.
+        ignoring parallax. With a geometry it gives the distances of the medium.
     depth : array_like (Nv, Nu) or (Nt, Ns, Nv, Nu), optional
-        Distance of the visible surface per sample, > 0, in the unit of the effects'
+        Distance of the visible surface per sample, > 0, in the unit of the medium's
         attenuation (``inf``: open water). Instead of ``slopes``.
     geometry : Geometry, optional
-        Camera geometry relating slope and depth.
+        Camera geometry relating slope and depth (and, for a lamp, giving the rays).
 
     Returns
     -------
@@ -1333,8 +1674,9 @@ def apply_effects(
     Raises
     ------
     ParameterTypeError, ParameterError
-        A bad effect spec (unknown key, value out of range), a map of the wrong shape, or a
-        backscatter effect without ``depth`` or ``slopes`` and a geometry.
+        A bad effect spec (unknown key, value out of range, the medium after a camera
+        effect), a map of the wrong shape, or a medium without ``depth`` or ``slopes`` and a
+        geometry.
     """
     if isinstance(lf, LightField):
         geometry = lf.geometry if geometry is None else geometry
@@ -1346,15 +1688,18 @@ def apply_effects(
         raise ParameterTypeError(f"geometry must be a gpulf.geometry.Geometry, got {type(geometry).__name__}")
     nt, ns, nv, nu, nc = x.shape
     grid = Grid(views=(nt, ns), size=(nv, nu), channels=nc, geometry=geometry)
-    checked = _check_list("effects", effects, lambda w, d, i: _check_effect(w, d, grid))
+    staged = [(i, kind, p) for i, (kind, p) in enumerate(_check_effects(effects, grid))]
     shape4 = x.shape[:4]
-    z = None
-    if any(kind == "backscatter" for kind, _ in checked):
-        z = _capture_depth(shape4, geometry, slopes, depth)
+    water = [(kind, p) for _, kind, p in staged if EFFECTS[kind].stage == "medium"]
+    z = _capture_depth(shape4, geometry, slopes, depth) if water else None
     m = np.broadcast_to(np.float32(np.nan), shape4) if slopes is None else _sample_map("slopes", slopes, shape4)
+    out = x
+    rays = _rays(grid, _ALL)
+    for kind, p in water:
+        out = EFFECTS[kind].apply(out, p, z, rays)
     visible = np.where(np.isfinite(m), np.int16(0), np.int16(-1))  # layer 0: the capture itself
-    ctx = _DepthMap(grid, m, visible, (None,), depth_map=z)
-    out = _run_effects(x, checked, seed, ctx)
+    camera = [e for e in staged if EFFECTS[e[1]].stage == "camera"]
+    out = _run_effects(out, camera, seed, Context(grid, m, visible))
     if out is x:  # no effect changed it: never hand back (a view of) the caller's array
         out = out.copy()
     return out[..., 0] if was_4d else out
@@ -1373,33 +1718,6 @@ def _meta(scene: Scene, visible: np.ndarray) -> dict:
 
 def _layer_slopes(kind: str, params: dict) -> tuple[float, float]:
     return tuple(sorted(params["slope_range"])) if "slope_range" in params else (params["slope"],) * 2
-
-
-def focus_target(scene: Scene | Mapping[str, Any] | str | os.PathLike, slope_range=None) -> Scene:
-    """The ideal result of volumetric focus: the scene's in-range layers, without effects.
-
-    A layer stays if its slope (or slope range) meets ``slope_range`` (default the scene's
-    ``geometry.slope_range``); the others (occluders, distractors) and every effect go.
-    ``render(focus_target(scene)).clean`` is the reference a focus filter is scored against.
-    """
-    scene = load_scene(scene)
-    if slope_range is None:
-        if scene.grid.slope_range is None:
-            raise ParameterError("focus_target: the scene has no geometry.slope_range; pass slope_range")
-        lo, hi = scene.grid.slope_range
-    else:
-        lo, hi = _pair("slope_range", slope_range, ordered=True, lo=-_MAX_SLOPE, hi=_MAX_SLOPE)
-    spec = scene.to_dict()
-    kept = []
-    for d, (kind, p) in zip(spec.get("layers", []), scene.layers):
-        m1, m2 = _layer_slopes(kind, p)
-        if m2 >= lo and m1 <= hi:
-            seed = p["texture"]["seed"] if "texture" in p else p.get("seed")
-            kept.append(d if seed is None else {**d, "seed": seed})  # defaults follow the index
-    spec["layers"] = kept
-    spec["effects"] = []
-    spec["name"] = f"{scene.name} (in focus)"
-    return Scene.from_dict(spec)
 
 
 def plane_lf(shape, slope: float, seed: int = 0, **texture: Any) -> np.ndarray:

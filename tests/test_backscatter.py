@@ -1,5 +1,5 @@
 """Tests of gpulf.backscatter: the low-frequency veil estimate, its removal, and its use
-around a focus filter on the built-in turbid-water scene (the paper's Section 7.1).
+around a focus filter on a flat checkerboard in turbid water (the paper's Section 7.1).
 
 Oracles: analytic fields (constants, ramps, the vignetting formula), the CNR a perfect
 subtraction would reach, and the same scene rendered without the degradation.
@@ -7,6 +7,7 @@ subtraction would reach, and the same scene rendered without the degradation.
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -18,16 +19,18 @@ from gpulf import simulate as sm
 from gpulf.errors import ParameterError, ParameterTypeError
 from gpulf.lightfield import LightField
 
-#: The built-in scene's backscatter (per channel) and noise, and an uneven artificial light:
-#: the registry's vignetting effect after the backscatter darkens target and veil alike.
-BASE = sm.load_scene("checkerboard_turbid").to_dict()
+from ._scenes import FLAT_TURBID
+
+#: The scene's backscatter (per channel) and noise, and an uneven artificial light: the
+#: registry's vignetting effect after the backscatter darkens target and veil alike.
+BASE = FLAT_TURBID
 BACKSCATTER, NOISE = BASE["effects"]
 UNEVEN = {"type": "vignetting", "strength": 0.5, "power": 2.0}
 SIGMA = 24.0  # px: 3 checker periods, a quarter of the 96-px view
 
 
 def _spec(effects, **layer0):
-    spec = sm.load_scene("checkerboard_turbid").to_dict()
+    spec = copy.deepcopy(FLAT_TURBID)
     spec["layers"][0].update(layer0)
     spec["effects"] = effects
     return spec
@@ -110,12 +113,12 @@ def test_cnr_gain_matches_the_analytic_limit_without_noise():
     smooth part g (L_w + L_b) / 2 exactly would leave +-g (L_w - L_b) / 2, whose CNR is
     (E_w g + E_b g) / sqrt((V_w g + V_b g) / 2) whatever the levels.
     """
-    target = sm.render(sm.focus_target("checkerboard_turbid"))  # the checkerboard only
+    target = sm.render({**_spec([]), "layers": BASE["layers"][:1]})  # the checkerboard only
     white, black = target.meta["checker_masks"][0]
     obs = sm.apply_effects(target.clean, [BACKSCATTER, UNEVEN], depth=target.depth())
     g = _gain(*white.shape)
     gw, gb = g[white], g[black]
-    p = sm.load_scene("checkerboard_turbid").layers[0][1]
+    p = sm.load_scene(FLAT_TURBID).layers[0][1]
     att = np.exp(-np.asarray(BACKSCATTER["attenuation"]) * BASE["layers"][0]["depth"])
     veil = np.asarray(BACKSCATTER["veil"]) * (1 - att)
     lw, lb = p["white"] * p["color"] * att + veil, p["black"] * p["color"] * att + veil
@@ -131,7 +134,7 @@ def test_cnr_gain_matches_the_analytic_limit_without_noise():
 @pytest.fixture(scope="module")
 def turbid():
     """The built-in scene as shipped (uniform veil on the target) and with uneven light."""
-    uniform = sm.render("checkerboard_turbid")
+    uniform = sm.render(FLAT_TURBID)
     uneven = sm.render(_spec([BACKSCATTER, UNEVEN, NOISE]))
     H = design.hyperfan(uniform.observed.shape, *BASE["geometry"]["slope_range"], 0.06)
     return uniform, uneven, lambda x: reference.filter_fft(x, H)

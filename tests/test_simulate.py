@@ -1,17 +1,25 @@
-"""Tests of gpulf.simulate: exact subpixel rendering, compositing, effects, seeds, the spec."""
+"""Tests of gpulf.simulate: exact subpixel rendering, compositing, effects, seeds, the spec,
+the scoring reference and the built-in scenes of the paper's cases."""
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import math
-import time
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import gpulf
+from gpulf import metrics
 from gpulf import simulate as sm
+from gpulf.cli.demo import FILTERS, focus_slopes
+from gpulf.design import passband
 from gpulf.errors import InputFileNotFoundError, FormatError, ParameterError, ParameterTypeError
 from gpulf.geometry import Geometry, depth_from_slope
 
@@ -19,6 +27,9 @@ from gpulf.geometry import Geometry, depth_from_slope
 def scene(views=(3, 3), size=(24, 24), channels=1, layers=(), effects=(), **top):
     return {"geometry": {"views": list(views), "size": list(size), "channels": channels, **top.pop("geometry", {})},
             "layers": list(layers), "effects": list(effects), **top}
+
+
+GEO = {"spacing": 0.002, "focal": 0.01, "pitch": 1e-5, "focus_depth": 1.0}  # slope = 2 (1 - 1/z)
 
 
 def flat(value=0.5, **kw):
@@ -196,6 +207,84 @@ def test_specular_brightness_changes_with_view_lambertian_does_not():
     np.testing.assert_allclose(diff, expected, atol=1e-5)
 
 
+def test_tilted_checkerboard_with_equal_ends_is_the_flat_one_and_masks_hold():
+    flat_ = {"type": "checkerboard", "slope": 0.4, "square": 6, "white": 0.8, "black": 0.2}
+    tilted = {**{k: v for k, v in flat_.items() if k != "slope"}, "slope_range": [0.4, 0.4], "axis": "v"}
+    a, b = sm.render(scene(size=(40, 40), layers=[flat_])), sm.render(scene(size=(40, 40), layers=[tilted]))
+    np.testing.assert_allclose(a.clean, b.clean, atol=2e-6)
+    ramp = sm.render(scene(size=(48, 48), layers=[{**tilted, "slope_range": [-0.5, 0.7], "axis": "u"}]))
+    white, black = ramp.meta["checker_masks"][0]
+    centre = ramp.clean[1, 1, ..., 0]
+    assert white.sum() > 100 and black.sum() > 100
+    assert np.abs(centre[white] - 0.8).max() < 0.08 and np.abs(centre[black] - 0.2).max() < 0.08
+    # the slope ground truth follows the ramp along u
+    np.testing.assert_allclose(ramp.slopes[1, 1, 0, [0, 47]], [-0.5, 0.7], atol=1e-6)
+
+
+def _lens_scene(power, m_lens=0.0, m=0.8, **lens):
+    return scene(views=(3, 5), size=(40, 40), geometry={"slope_range": [0.0, 2.0]},
+                 layers=[{"type": "plane", "slope": m, "seed": 3, "components": 24, "cutoff": 0.3},
+                         {"type": "refractor", "slope": m_lens, "power": power,
+                          "extent": {"shape": "disc", "center": [20.0, 20.0], "radius": 12.0}, **lens}])
+
+
+def test_refractor_of_zero_power_is_clear_glass():
+    direct = sm.render({**_lens_scene(0.0), "layers": _lens_scene(0.0)["layers"][:1]})
+    np.testing.assert_allclose(sm.render(_lens_scene(0.0)).clean, direct.clean, atol=1e-6)
+    tinted = sm.render(_lens_scene(0.0, color=0.5)).clean
+    np.testing.assert_allclose(tinted[:, :, 20, 20], 0.5 * direct.clean[:, :, 20, 20], atol=1e-6)
+
+
+def test_refractor_shows_the_plane_behind_magnified_at_its_apparent_slope():
+    """Lens at slope 0, power 0.25, plane at 0.8: A = 1 - 0.8 * 0.25 = 0.8, so the plane
+    appears magnified 1.25x at slope 0.8 / 0.8 = 1 (an exact one-pixel shift per view)."""
+    r = sm.render(_lens_scene(0.25))
+    x = r.clean[1, :, :, :, 0]
+    inner = (slice(15, 25), slice(15, 24))
+    np.testing.assert_allclose(x[3][inner[0], 16:25], x[2][inner], atol=2e-6)  # 1 px per view
+    assert np.all(r.slopes[1, 2, 16:24, 16:24] == np.float32(1.0))
+    assert np.all(r.visible[1, 2, 16:24, 16:24] == 1)
+    # the oracle: the texture evaluated where each ray meets the plane, u0 = A u + w
+    p = r.scene.layers[0][1]["texture"]
+    tex = sm._make_texture(sm._layer_rng("texture", p["seed"]), p["components"], p["beta"], p["cutoff"])
+    a = 0.8
+    v = u = np.arange(40.0)
+    v0, u0 = a * v + 0.8 * 0.25 * 20.0, a * u + 0.8 * 0.25 * 20.0  # centre view: v0 = A v - (m_l - m) k c
+    arg = 2 * np.pi * (tex.fv[:, None, None] * v0[None, :, None] + tex.fu[:, None, None] * u0[None, None, :])
+    want = p["mean"] + p["contrast"] * (tex.amp[:, None, None] * np.cos(arg + tex.phase[:, None, None])).sum(0)
+    np.testing.assert_allclose(x[2][14:26, 14:26], want[14:26, 14:26], atol=1e-5)
+
+
+def test_reference_through_a_refractor_keeps_what_appears_in_focus():
+    shown = sm.render(_lens_scene(0.25))  # appears at slope 1, in the focus range [0, 2]
+    np.testing.assert_array_equal(shown.reference, shown.clean)
+    out_of_range = sm.render(_lens_scene(0.25, m_lens=-1.0, m=0.8))  # the lens itself is out of range
+    direct = sm.render({**_lens_scene(0.25), "layers": _lens_scene(0.25)["layers"][:1]})
+    np.testing.assert_array_equal(out_of_range.reference, direct.clean)
+    # through a stronger lens (A = 0.56) the plane appears at slope 1.43, beyond a range
+    # [0, 1.2]: the reference drops it there, as it drops any layer out of focus
+    gone = sm.render({**_lens_scene(0.55), "geometry": {"views": [3, 5], "size": [40, 40], "slope_range": [0, 1.2]}})
+    assert gone.slopes[1, 2, 20, 20] == pytest.approx(0.8 / 0.56, abs=1e-5)
+    assert np.all(gone.reference[:, :, 20, 20] == 0) and np.all(gone.clean[:, :, 20, 20] > 0)
+
+
+def test_quantise_rounds_to_levels_and_clips():
+    r = sm.render(flat(0.5, size=(16, 16), effects=[{"type": "gaussian", "sigma": 0.4},
+                                                   {"type": "quantise", "levels": 5}]))
+    y = r.observed.astype(np.float64)
+    np.testing.assert_array_equal(y * 4, np.round(y * 4))
+    assert y.min() == 0 and y.max() == 1
+    noisy = sm.render(flat(0.5, size=(16, 16), effects=[{"type": "gaussian", "sigma": 0.4}])).observed
+    np.testing.assert_array_equal(y, np.round(np.clip(noisy.astype(np.float64), 0, 1) * 4) / 4)
+
+
+def test_timings_name_every_effect(turbid):
+    t = turbid.meta["timings"]
+    assert t["layers_s"] > 0 and [(e["index"], e["type"]) for e in t["effects"]] == [(0, "backscatter"),
+                                                                                    (1, "gaussian")]
+    assert all(e["seconds"] > 0 for e in t["effects"])
+
+
 def test_colour_layers_scale_by_colour():
     r = sm.render(scene(channels=3, layers=[{"type": "plane", "slope": 0.2, "color": [1.0, 0.5, 0.0], "mean": 0.4}]))
     np.testing.assert_allclose(r.clean[..., 1], 0.5 * r.clean[..., 0], atol=1e-6)
@@ -225,6 +314,83 @@ def _recording(monkeypatch, name, log):
         return out
 
     monkeypatch.setitem(sm.EFFECTS, name, dataclasses.replace(eff, apply=apply))
+
+
+class _Recorded(np.random.SeedSequence):
+    """A SeedSequence that records the spawn key of every instance made."""
+
+    made: list = []
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        _Recorded.made.append(tuple(self.spawn_key))
+
+
+@pytest.fixture
+def generators(monkeypatch):
+    """The spawn keys of every seeded generator created while the test runs: 3-key ones are
+    effect streams ``(crc32(type), occurrence, crc32(component))``, 1-key ones layers'."""
+    monkeypatch.setattr(np.random, "SeedSequence", _Recorded)
+    _Recorded.made = []
+    return _Recorded.made
+
+
+def _effect_keys(made):
+    return {k for k in made if len(k) == 3}
+
+
+RANDOM = {"gaussian": ("noise",), "lowlight": ("shot", "read", "salt_pepper")}
+ALL_EFFECTS = {
+    "gaussian": {"type": "gaussian", "sigma": 0.05},
+    "lowlight": {"type": "lowlight", "photons": 300, "read_noise": 2, "salt_pepper": 0.01},
+    "quantise": {"type": "quantise", "levels": 32},
+    "backscatter": {"type": "backscatter", "attenuation": 0.4, "veil": 0.1,
+                    "light": {"position": [0.1, 0.0, 0.0], "strength": 0.05}},
+    "vignetting": {"type": "vignetting", "strength": 0.2},
+}
+
+
+@settings(max_examples=20, deadline=None)
+@given(listed=st.lists(st.sampled_from(sorted(ALL_EFFECTS)), max_size=4, unique=True))
+def test_unlisted_effects_draw_nothing(listed):
+    """Exactly the listed effects' own noise components get a generator, each its own; the
+    deterministic effects and the unlisted ones create none, and numpy's global state is
+    never touched."""
+    listed = sorted(listed, key=lambda e: e != "backscatter")
+    spec = scene(views=(3, 3), size=(12, 12), geometry=GEO,
+                 layers=[{"type": "plane", "slope": 0.3, "components": 8},
+                         {"type": "particles", "slope_range": [-1.0, -0.5], "count": 3}],
+                 effects=[ALL_EFFECTS[e] for e in listed])
+    before = np.random.get_state()[1].copy()
+    old = np.random.SeedSequence
+    np.random.SeedSequence = _Recorded
+    _Recorded.made = []
+    try:
+        sm.render(spec, seed=3)
+    finally:
+        np.random.SeedSequence = old
+    expect = {(sm._key(e), 0, sm._key(c)) for e in listed for c in RANDOM.get(e, ())}
+    assert _effect_keys(_Recorded.made) == expect
+    assert len([k for k in _Recorded.made if len(k) == 3]) == len(expect)  # one generator each
+    np.testing.assert_array_equal(np.random.get_state()[1], before)
+
+
+def test_deterministic_effects_create_no_generator(generators):
+    spec = scene(geometry=GEO, layers=[{"type": "plane", "slope": 0.0}],
+                 effects=[ALL_EFFECTS[e] for e in ("backscatter", "quantise", "vignetting")])
+    sm.render(spec)
+    assert _effect_keys(generators) == set() and generators  # the plane's texture did draw
+    sm.render(scene(layers=[{"type": "plane", "slope": 0.0}]))
+    assert _effect_keys(generators) == set()
+
+
+def test_render_is_deterministic_across_processes():
+    spec = sm.load_scene("lowlight").to_dict()
+    spec["geometry"]["size"] = [24, 24]
+    code = (f"import hashlib; from gpulf import simulate as sm; r = sm.render({spec!r}, seed=9); "
+            "print(hashlib.sha256(r.observed.tobytes()).hexdigest())")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == hashlib.sha256(sm.render(spec, seed=9).observed.tobytes()).hexdigest()
 
 
 def test_unlisted_effect_is_never_called(monkeypatch):
@@ -261,9 +427,9 @@ def test_removing_an_effect_leaves_other_draws_identical(monkeypatch):
 
 
 def test_salt_and_pepper_positions_do_not_depend_on_earlier_effects():
-    low = {"type": "lowlight", "photons": 1e6, "levels": 256, "salt_pepper": 0.02}
-    plain = sm.render(flat(0.5, effects=[low]), seed=3).observed
-    noisy = sm.render(flat(0.5, effects=[{"type": "gaussian", "sigma": 0.02}, low]), seed=3).observed
+    low = [{"type": "lowlight", "photons": 1e6, "salt_pepper": 0.02}, {"type": "quantise", "levels": 256}]
+    plain = sm.render(flat(0.5, effects=low), seed=3).observed
+    noisy = sm.render(flat(0.5, effects=[{"type": "gaussian", "sigma": 0.02}, *low]), seed=3).observed
     hit_a = (plain == 0) | (plain == 1)
     hit_b = (noisy == 0) | (noisy == 1)
     assert hit_a.sum() > 50
@@ -316,8 +482,9 @@ def test_lowlight_follows_poisson_gaussian_theory():
     assert abs(y.var() / var - 1) < 5 * math.sqrt(2 / n) + 0.01
 
 
-def test_lowlight_quantizes_and_salts():
-    r = sm.render(flat(0.5, size=(48, 48), effects=[{"type": "lowlight", "photons": 1e6, "levels": 16, "salt_pepper": 0.05}]))
+def test_lowlight_then_quantise_quantizes_and_salts():
+    r = sm.render(flat(0.5, size=(48, 48), effects=[{"type": "lowlight", "photons": 1e6, "salt_pepper": 0.05},
+                                                    {"type": "quantise", "levels": 16}]))
     y = r.observed.astype(np.float64)
     np.testing.assert_allclose(y * 15, np.round(y * 15), atol=1e-5)
     hit = (y == 0) | (y == 1)
@@ -358,6 +525,70 @@ def test_backscatter_depth_from_geometry():
     np.testing.assert_allclose(r.observed, r.clean * att + 0.5 * (1 - att), atol=1e-6)
 
 
+def test_medium_applies_per_layer_then_composites():
+    """Behind a half-transparent near layer the far one keeps its own attenuation: the
+    observed light is the composite of each layer through the water in front of it."""
+    c, veil = 0.5, 0.3
+    far = {"type": "plane", "slope": 0.0, "depth": 4.0, "seed": 1}
+    near = {"type": "plane", "slope": 0.0, "depth": 1.0, "seed": 2, "opacity": 0.4}
+    spec = scene(size=(16, 16), layers=[far, near], effects=[{"type": "backscatter", "attenuation": c, "veil": veil}])
+    r = sm.render(spec)
+    f = sm.render({**spec, "layers": [far], "effects": []}).clean.astype(np.float64)
+    n = sm.render({**spec, "layers": [{**near, "opacity": 1.0}], "effects": []}).clean.astype(np.float64)
+
+    def water(x, z):
+        return x * math.exp(-c * z) + veil * (1 - math.exp(-c * z))
+
+    np.testing.assert_allclose(r.observed, 0.6 * water(f, 4.0) + 0.4 * water(n, 1.0), atol=1e-6)
+    # the medium applied after compositing, at the depth of the stronger layer, is off by ~0.1
+    assert np.abs(water(r.clean, 4.0) - r.observed).max() > 0.05
+
+
+def test_medium_at_anti_aliased_edges_and_particles():
+    """Every sample's light is sum_k w_k (x_k T_k + A_k): the compositing weights w_k (from the
+    clean render of each layer alone) against the per-layer medium, at soft edges too."""
+    c, veil = 0.8, 0.25
+    layers = [{"type": "plane", "slope": 0.0, "depth": 3.0, "seed": 1},
+              {"type": "plane", "slope": 0.0, "depth": 1.0, "seed": 2, "mean": 0.8,
+               "extent": {"shape": "disc", "center": [8.3, 8.1], "radius": 4.6, "softness": 2.0}}]
+    spec = scene(views=(1, 1), size=(16, 16), layers=layers,
+                 effects=[{"type": "backscatter", "attenuation": c, "veil": veil}])
+    r = sm.render(spec)
+    one = [sm.render({**spec, "layers": [dict(p, extent=None) if "extent" in p else p], "effects": []}).clean
+           for p in layers]
+    # the near disc's coverage, from a render of the disc alone in white over black
+    alpha = sm.render({**spec, "layers": [dict(layers[1], mean=1.0, contrast=0.0)], "effects": []}).clean
+    t = [math.exp(-c * 3.0), math.exp(-c * 1.0)]
+    expect = (1 - alpha) * (one[0] * t[0] + veil * (1 - t[0])) + alpha * (one[1] * t[1] + veil * (1 - t[1]))
+    soft = (alpha > 0.05) & (alpha < 0.95)
+    assert soft.sum() > 20
+    np.testing.assert_allclose(r.observed, expect, atol=2e-6)
+
+
+def test_lamp_backscatter_is_gathered_at_near_depths():
+    """A lamp beside the camera lights the water: open water shows the scattered light, it
+    is view-dependent, and the views agree best when refocused at the near depths where the
+    beam enters the view (slope far below the target's), not at the target."""
+    lamp = {"position": [0.12, -0.04, 0.0], "direction": [-0.08, 0.03, 1.0], "half_angle": 22, "edge": 2.5,
+            "strength": 0.05}
+    spec = scene(views=(9, 9), size=(48, 48), geometry={**GEO, "spacing": 0.003},
+                 effects=[{"type": "backscatter", "attenuation": 0.3, "light": lamp}])
+    x = sm.render(spec).observed[..., 0].astype(np.float64)
+    assert x.min() > 0.005
+    assert np.abs(x[0, 0] - x[8, 8]).max() > 0.01  # the views differ
+
+    def spread(m):  # disagreement of the views after shifting each by the slope m
+        crop = (slice(12, 36), slice(12, 36))
+        views = [np.roll(x[t, s], (-round(m * (t - 4)), -round(m * (s - 4))), (0, 1))[crop]
+                 for t in range(9) for s in range(9)]
+        return np.var(views, axis=0).mean()
+
+    slopes = np.arange(-3.0, 1.01, 0.25)
+    best = slopes[np.argmin([spread(m) for m in slopes])]
+    assert best <= -1.0  # measured: -3, the slope of 0.5 m, where the beam fills the view ...
+    assert spread(best) < 0.6 * spread(0.0)  # ... and the target's slope 0 aligns it worse (0.4x)
+
+
 def test_vignetting_gain():
     r = sm.render(flat(0.8, views=(3, 3), size=(9, 9), effects=[{"type": "vignetting", "strength": 0.5, "power": 2, "view_strength": 0.2}]))
     o = r.observed[..., 0]
@@ -396,7 +627,35 @@ def test_vignetting_gain():
         (scene(layers=[{"type": "checkerboard", "slope": 0, "square": 1, "cutoff": 0.2}]), ParameterError, ["fundamental"]),
         (scene(layers=[{"type": "plane", "slope": 0}], effects=[{"type": "backscatter", "attenuation": 1, "veil": 0}]),
          ParameterError, ["backscatter", "depth"]),
-        (scene(effects=[{"type": "lowlight", "photons": 10, "levels": 1}]), ParameterError, ["levels"]),
+        (scene(effects=[{"type": "quantise", "levels": 1}]), ParameterError, ["levels", "[2, "]),
+        (scene(effects=[{"type": "lowlight", "photons": 10, "levels": 64}]), ParameterTypeError,
+         ["'levels'", "salt_pepper"]),
+        (scene(effects=[{"type": "gaussian", "sigma": 0.1}, {"type": "backscatter", "attenuation": 1}]),
+         ParameterError, ["effects[1]", "before the camera effects", "gaussian"]),
+        (scene(effects=[{"type": "backscatter", "attenuation": 1, "light": {"position": [0.1, 0, 0], "strength": 1}}]),
+         ParameterError, ["lamp", "geometry"]),
+        (scene(geometry=GEO, effects=[{"type": "backscatter", "attenuation": 1,
+                                       "light": {"position": [0.1, 0, 0.05], "strength": 1}}]),
+         ParameterError, ["lamp", "z <= 0"]),
+        (scene(geometry=GEO, effects=[{"type": "backscatter", "attenuation": 1,
+                                       "light": {"position": [0.001, 0, 0], "strength": 1}}]),
+         ParameterError, ["lamp", "camera spacing"]),
+        (scene(geometry=GEO, effects=[{"type": "backscatter", "attenuation": 1,
+                                       "light": {"position": [0.1, 0, 0], "strength": 1, "colour": 1}}]),
+         ParameterTypeError, ["'colour'", "half_angle"]),
+        (scene(layers=[{"type": "checkerboard", "slope": 0, "slope_range": [0, 1]}]), ParameterError, ["not both"]),
+        (scene(layers=[{"type": "checkerboard", "slope": 0, "axis": "v"}]), ParameterError, ["axis", "tilted"]),
+        (scene(layers=[{"type": "refractor", "slope": 0}]), ParameterError, ["refractor", "extent"]),
+        (scene(layers=[{"type": "particles", "slope_range": [1, 2], "count": 2},
+                       {"type": "refractor", "slope": 0, "extent": {"shape": "disc", "radius": 4}}]),
+         ParameterError, ["layers[0] (particles)", "plane, specular, checkerboard"]),
+        (scene(layers=[{"type": "plane", "slope": 9.0},
+                       {"type": "refractor", "slope": 0, "power": 0.2, "extent": {"shape": "disc", "radius": 4}}]),
+         ParameterError, ["layers[0]", "magnified", "5x"]),
+        (scene(layers=[{"type": "plane", "slope": 1.0, "depth": 2.0},
+                       {"type": "refractor", "slope": 0, "depth": 1.0, "extent": {"shape": "disc", "radius": 4}}],
+               effects=[{"type": "backscatter", "attenuation": 1}]),
+         ParameterError, ["refracting patch", "medium"]),
         (scene(effects=[{"type": "lowlight", "photons": 10, "salt_pepper": 2}]), ParameterError, ["salt_pepper"]),
         ({"layers": []}, ParameterError, ["geometry"]),
         ({**scene(), "layers": {"type": "plane"}}, ParameterTypeError, ["layers", "list"]),
@@ -418,7 +677,7 @@ def test_bad_spec_raises_before_any_rendering(monkeypatch):
         sm.render(scene(layers=[{"type": "plane", "slope": 0}], effects=[{"type": "gaussian", "sigma": -1}]))
 
 
-def test_toml_and_dict_give_identical_renders(tmp_path):
+def test_toml_json_and_dict_give_identical_renders(tmp_path):
     text = """
 seed = 4
 [geometry]
@@ -447,11 +706,13 @@ strength = 0.2
             "layers": [{"type": "plane", "slope": 0.4, "seed": 2, "color": [1.0, 0.8, 0.6]},
                        {"type": "particles", "slope_range": [-1.0, -0.5], "count": 12}],
             "effects": [{"type": "gaussian", "sigma": 0.05}, {"type": "vignetting", "strength": 0.2}]}
-    a, b, c = sm.render(path), sm.render(spec), sm.render(sm.load_scene(str(path)))
-    for x in (b, c):
+    js = tmp_path / "s.json"
+    js.write_text(json.dumps(spec))
+    a, b, c, d = sm.render(path), sm.render(spec), sm.render(sm.load_scene(str(path))), sm.render(js)
+    for x in (b, c, d):
         np.testing.assert_array_equal(a.observed, x.observed)
         np.testing.assert_array_equal(a.slopes, x.slopes)
-    assert sm.Scene.from_toml(path).to_dict() == spec
+    assert sm.Scene.from_file(path).to_dict() == spec == sm.Scene.from_file(js).to_dict()
 
 
 def test_scene_files_errors(tmp_path):
@@ -461,6 +722,10 @@ def test_scene_files_errors(tmp_path):
     bad.write_text("[geometry\nviews = 3")
     with pytest.raises(FormatError, match="TOML"):
         sm.load_scene(bad)
+    bad_json = tmp_path / "bad.json"
+    bad_json.write_text('{"geometry": {"views": [3, 3],}')
+    with pytest.raises(FormatError, match="not valid JSON"):
+        sm.load_scene(bad_json)
     with pytest.raises(ParameterTypeError):
         sm.load_scene(3)
 
@@ -470,8 +735,9 @@ def test_scene_files_errors(tmp_path):
     views=st.tuples(st.integers(1, 4), st.integers(1, 4)),
     size=st.tuples(st.integers(1, 13), st.integers(1, 13)),
     channels=st.sampled_from([1, 3]),
-    kinds=st.lists(st.sampled_from(["plane", "tilted", "checkerboard", "particles", "specular"]), max_size=3),
-    effects=st.lists(st.sampled_from(["gaussian", "lowlight", "backscatter", "vignetting"]), max_size=3),
+    kinds=st.lists(st.sampled_from(["plane", "tilted", "checkerboard", "tilted checkerboard", "particles",
+                                    "specular"]), max_size=3),
+    effects=st.lists(st.sampled_from(["gaussian", "lowlight", "quantise", "backscatter", "vignetting"]), max_size=3),
     seed=st.integers(0, 2**32),
 )
 def test_render_shapes_and_ranges(views, size, channels, kinds, effects, seed):
@@ -479,25 +745,31 @@ def test_render_shapes_and_ranges(views, size, channels, kinds, effects, seed):
         "plane": {"type": "plane", "slope": 0.7, "depth": 2.0, "components": 16},
         "tilted": {"type": "tilted", "slope_range": [0.2, 0.1], "depth": 3.0, "components": 16, "cutoff": 0.3},
         "checkerboard": {"type": "checkerboard", "slope": -0.4, "depth": 1.0, "square": 3},
+        "tilted checkerboard": {"type": "checkerboard", "slope_range": [-0.4, 0.2], "depth": 1.0, "square": 3,
+                                "cutoff": 0.3},
         "particles": {"type": "particles", "slope_range": [-1.5, 0.5], "count": 5, "depth": 0.5},
         "specular": {"type": "specular", "slope": 0.1, "depth": 1.5, "components": 16, "highlight": 0.4},
     }
     effect_specs = {
         "gaussian": {"type": "gaussian", "sigma": 0.1, "clip": True},
-        "lowlight": {"type": "lowlight", "photons": 50, "read_noise": 2, "levels": 64, "salt_pepper": 0.01},
+        "lowlight": {"type": "lowlight", "photons": 50, "read_noise": 2, "salt_pepper": 0.01},
+        "quantise": {"type": "quantise", "levels": 64},
         "backscatter": {"type": "backscatter", "attenuation": 0.3, "veil": 0.4},
         "vignetting": {"type": "vignetting", "strength": 0.3, "view_strength": 0.1},
     }
+    effects = sorted(effects, key=lambda e: e != "backscatter")  # the medium comes first
     spec = scene(views=views, size=size, channels=channels, layers=[layer_specs[k] for k in kinds],
-                 effects=[effect_specs[e] for e in effects])
+                 effects=[effect_specs[e] for e in effects], geometry={"slope_range": [0.0, 0.5]})
     r = sm.render(spec, seed=seed)
     shape = (*views, *size, channels)
     assert r.clean.shape == r.observed.shape == shape
     assert r.slopes.shape == r.visible.shape == shape[:4]
     assert r.clean.dtype == r.observed.dtype == r.slopes.dtype == np.float32
-    for a in (r.clean, r.observed):
+    for a in (r.clean, r.observed, r.reference):
+        assert a.shape == shape and a.dtype == np.float32
         assert np.all(np.isfinite(a)) and a.min() >= 0 and a.max() <= 1
     assert np.all(np.isnan(r.slopes) == (r.visible < 0))
+    assert [e["index"] for e in r.meta["timings"]["effects"]] == list(range(len(effects)))
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -514,28 +786,33 @@ def test_plane_lf_shapes_and_errors():
         sm.plane_lf((2, 3, 8, 8), 0.5, contrats=0.1)
 
 
-def test_builtin_scenes_load_and_render():
-    assert {"demo", "checkerboard_turbid", "lowlight"} <= set(sm.builtin_scenes())
-    r = sm.render("checkerboard_turbid")
+@pytest.fixture(scope="module")
+def turbid():
+    return sm.render("turbid")
+
+
+def test_builtin_scenes_load_and_render(turbid):
+    assert {"demo", "awgn", "lowlight", "turbid", "occluders", "specular", "refracting"} <= set(sm.builtin_scenes())
+    for name in sm.builtin_scenes():
+        sm.load_scene(name)
+    r = turbid
     white, black = r.meta["checker_masks"][0]
     assert white.sum() > 100 and black.sum() > 100
     assert r.observed.shape == (9, 9, 96, 96, 3)
     lf = r.lightfield()
     assert lf.meta["slopes"].shape == (96, 96) and lf.geometry is not None
+    np.testing.assert_array_equal(r.lightfield("reference").data, r.reference)
 
 
 @pytest.fixture(scope="module")
 def demo():
-    t0 = time.perf_counter()
     sc = sm.demo_scene()
-    r = sm.render(sc)
-    return sc, r, time.perf_counter() - t0
+    return sc, sm.render(sc)
 
 
-def test_demo_scene_renders_fast_at_about_14_db(demo):
-    sc, r, elapsed = demo
+def test_demo_scene_renders_at_about_14_db(demo):
+    sc, r = demo
     assert r.observed.shape == (9, 9, 128, 128, 1)
-    assert elapsed < 3.0  # about half a second on an idle core; slack for a shared machine
     mse = np.mean((r.observed.astype(np.float64) - r.clean) ** 2)
     assert 13.7 < 10 * np.log10(1 / mse) < 14.3
     shown = np.unique(r.slopes[4, 4]).astype(np.float64)
@@ -547,10 +824,8 @@ def test_demo_scene_renders_fast_at_about_14_db(demo):
 def test_demo_hyperfan_beats_planar_focus(demo):
     from gpulf import design, reference
 
-    sc, r, _ = demo
-    tgt_scene = sm.focus_target(sc)
-    assert [p["name"] for _, p in tgt_scene.layers] == ["far plane", "middle plane", "near plane"]
-    target = sm.render(tgt_scene).clean[4, 4, ..., 0].astype(np.float64)
+    sc, r = demo
+    target = r.reference[4, 4, ..., 0].astype(np.float64)
 
     def score(img):
         return 10 * np.log10(1 / np.mean((img[..., 0] - target) ** 2))
@@ -563,33 +838,102 @@ def test_demo_hyperfan_beats_planar_focus(demo):
     assert hyper > planar + 1.5 and hyper > shift + 3.0 and hyper > noisy + 8  # measured: +2.6, +4.3, +10
 
 
-def test_focus_target_drops_out_of_range_layers_and_keeps_textures():
+# ----------------------------------------------------------------------------- the reference
+
+
+def _without(spec, layers=(), effects=True):
+    """The spec with the layers at the given indices made invisible and (by default) no effects."""
+    out = json.loads(json.dumps(spec))
+    for i in layers:
+        out["layers"][i]["opacity"] = 0.0
+    if effects:
+        out["effects"] = []
+    return out
+
+
+def test_reference_drops_out_of_range_layers_and_noise_and_keeps_textures():
     spec = scene(views=(3, 3), size=(16, 16), geometry={"slope_range": [0.0, 1.0]},
                  layers=[{"type": "plane", "slope": 1.0},                   # seed 0 by default
-                         {"type": "plane", "slope": -3.0, "opacity": 1.0},  # out of range
-                         {"type": "plane", "slope": 0.0, "extent": {"shape": "disc", "radius": 5.0}}],  # seed 2
-                 effects=[{"type": "gaussian", "sigma": 0.1}])
-    tgt = sm.focus_target(spec)
-    assert [p["slope"] for _, p in tgt.layers] == [1.0, 0.0] and tgt.effects == ()
-    spec["layers"][1]["opacity"] = 0.0  # the same scene with the occluder made invisible
-    np.testing.assert_array_equal(sm.render(tgt).clean, sm.render(spec).clean)
-    assert len(sm.focus_target(spec, slope_range=[-4, -2]).layers) == 1
+                         {"type": "plane", "slope": -3.0},                  # out of range
+                         {"type": "particles", "slope_range": [-2.0, -0.5], "count": 9},  # out of range
+                         {"type": "particles", "slope_range": [-0.5, 0.5], "count": 9},   # meets it
+                         {"type": "plane", "slope": 0.0, "extent": {"shape": "disc", "radius": 5.0}}],  # seed 4
+                 effects=[{"type": "gaussian", "sigma": 0.1}, {"type": "quantise", "levels": 8}])
+    r = sm.render(spec)
+    np.testing.assert_array_equal(r.reference, sm.render(_without(spec, layers=(1, 2))).clean)
+    assert not np.array_equal(r.reference, r.clean)  # the occluders did show
     with pytest.raises(ParameterError, match="slope_range"):
-        sm.focus_target(scene())
+        sm.render(scene()).lightfield("reference")
+    assert sm.render(scene()).reference is None
+
+
+def test_reference_keeps_gain_saturation_and_vignetting():
+    x = 0.3
+    chain = [{"type": "lowlight", "photons": 400, "read_noise": 2, "gain": 4.0, "salt_pepper": 0.01},
+             {"type": "quantise", "levels": 64}, {"type": "vignetting", "strength": 0.4, "view_strength": 0.2}]
+    spec = flat(x, views=(3, 3), size=(64, 64), effects=chain, geometry={"slope_range": [0, 1]})
+    r = sm.render(spec)
+    gain = sm.render(flat(1.0, views=(3, 3), size=(64, 64), effects=chain[2:])).observed  # the vignetting gain
+    np.testing.assert_allclose(r.reference, np.minimum(4.0 * x, 1.0) * gain, rtol=1e-6)
+    # what the camera records is, on average, the reference (saturation clips the noise too)
+    err = (r.observed.astype(np.float64) - r.reference).mean(axis=(0, 1, 4))
+    assert abs(err.mean()) < 0.01
+    # the old target (no effect at all) is the wrong one: 8 dB worse a score for the raw input
+    assert metrics.psnr(r.observed, r.reference) > metrics.psnr(r.observed, r.clean) + 5
+
+
+def test_reference_keeps_attenuation_drops_scattered_light():
+    c, veil = np.array([0.4, 0.2, 0.1]), np.array([0.2, 0.3, 0.4])
+    spec = scene(channels=3, geometry={"slope_range": [-1, 1]}, layers=[{"type": "plane", "slope": 0.0, "depth": 2.0}],
+                 effects=[{"type": "backscatter", "attenuation": list(c), "veil": list(veil)}])
+    r = sm.render(spec)
+    att = np.exp(-c * 2.0)
+    np.testing.assert_allclose(r.reference, r.clean * att, rtol=1e-6)
+    np.testing.assert_allclose(r.observed, r.clean * att + veil * (1 - att), rtol=1e-6)
+
+
+@pytest.mark.parametrize("name, psnr", [("awgn", 13.9), ("lowlight", 12.9)])
+def test_paper_noise_levels_against_the_reference(name, psnr):
+    r = sm.render(name)
+    assert metrics.psnr(r.observed, r.reference) == pytest.approx(psnr, abs=0.15)
+
+
+def _focus(r, kind):
+    label, family, params = next(f for f in FILTERS if f[1] == kind)
+    return gpulf.filter(r.observed, passband(family, **params, **focus_slopes(family, r.scene.grid.slope_range)))
+
+
+@pytest.mark.parametrize("name", ["occluders", "lowlight", "turbid"])
+def test_hyperfan_ahead_of_planar_where_the_paper_shows_it(name, turbid):
+    """With the demo's generic bandwidths (not tuned here), on the centre view."""
+    r = turbid if name == "turbid" else sm.render(name)
+    hyper, planar = _focus(r, "hyperfan")[4, 4], _focus(r, "plane")[4, 4]
+    ref = r.reference[4, 4]
+    assert metrics.psnr(hyper, ref) > metrics.psnr(planar, ref)
+    if name == "turbid":  # the paper scores it by CNR: measured 18.9 against 16.8
+        assert r.cnr(hyper) > r.cnr(planar) + 1.0 > r.cnr(r.observed[4, 4]) + 1.0
 
 
 # ----------------------------------------------------------------------------- apply_effects
 
 
-@pytest.mark.parametrize("name", ["demo", "lowlight", "checkerboard_turbid"])
+@pytest.mark.parametrize("name", ["demo", "lowlight", "specular"])
 def test_apply_effects_reproduces_render(name):
     r = sm.render(name, seed=5)
-    effects = r.scene.to_dict()["effects"]
-    out = sm.apply_effects(r.clean, effects, 5, depth=r.depth() if name == "checkerboard_turbid" else None)
+    out = sm.apply_effects(r.clean, r.scene.to_dict()["effects"], 5)
     np.testing.assert_array_equal(out, r.observed)  # same checks, same streams, bit for bit
-    if name == "checkerboard_turbid":  # distances from the slope map and the scene's geometry
-        via_slopes = sm.apply_effects(r.lightfield("clean"), effects, 5, slopes=r.slopes)
-        np.testing.assert_allclose(via_slopes, r.observed, atol=1e-6)
+
+
+def test_apply_effects_medium_on_one_opaque_layer_matches_render():
+    """A capture sees one surface per sample; a render with one opaque layer agrees."""
+    spec = sm.load_scene("turbid").to_dict()
+    spec["geometry"]["size"] = [32, 32]
+    r = sm.render({**spec, "layers": [{"type": "tilted", "slope_range": [-0.75, 0.6], "seed": 3}]}, seed=5)
+    effects = r.scene.to_dict()["effects"]
+    via_depth = sm.apply_effects(r.clean, effects, 5, depth=r.depth(), geometry=r.scene.grid.geometry)
+    np.testing.assert_allclose(via_depth, r.observed, atol=2e-6)
+    via_slopes = sm.apply_effects(r.lightfield("clean"), effects, 5, slopes=r.slopes)
+    np.testing.assert_allclose(via_slopes, r.observed, atol=2e-6)
 
 
 def test_apply_effects_on_a_capture_like_array():

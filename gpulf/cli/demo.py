@@ -1,10 +1,12 @@
-"""``gpulf demo``: simulate the built-in scene, filter it five ways, score and show the results.
+"""``gpulf demo``: simulate a built-in scene, filter it five ways, score and show the results.
 
-The paper's Fig. 13 experiment: three textured planes inside the focus range plus a near
-occluder outside it, with additive Gaussian noise (about 14 dB input PSNR). Planar,
-4D Gaussian, dual-fan, hypercone and hyperfan filters run in the frequency domain
-(:func:`gpulf.reference.filter_fft`), each scored on the centre view against the noise-free
-rendering of the in-range layers (the occluder is what volumetric focus should remove).
+The default scene is the paper's Fig. 13 experiment: three textured planes inside the focus
+range plus a near occluder outside it, with additive Gaussian noise (about 14 dB input
+PSNR); ``--scene`` picks another of the paper's cases (``gpulf.simulate.builtin_scenes``) or
+a scene file. Planar, 4D Gaussian, dual-fan, hypercone and hyperfan filters run through
+:func:`gpulf.filter` (linear, no wrap-around), each scored on the centre view against the
+scene's reference (:attr:`gpulf.simulate.Rendered.reference`: the layers in focus as the
+camera would record them without noise, out-of-range layers or scattered light).
 """
 
 from __future__ import annotations
@@ -31,6 +33,12 @@ FILTERS = (
 )
 
 
+def _scene_names() -> str:
+    from ..scenes import names
+
+    return ", ".join(names())
+
+
 def add_parser(sub) -> None:
     p = sub.add_parser(
         "demo",
@@ -39,7 +47,7 @@ def add_parser(sub) -> None:
     )
     p.add_argument("--out", default="gpulf-demo", help="output folder (default: ./gpulf-demo)")
     p.add_argument("--scene", default="demo",
-                   help="built-in scene name (demo, checkerboard_turbid, lowlight) or a TOML file")
+                   help=f"built-in scene name ({_scene_names()}) or a scene file (.toml or .json)")
     p.add_argument("--seed", type=int, default=None, help="noise seed (default: the scene's)")
     p.add_argument("--auto", action="store_true",
                    help="choose every filter's bandwidths by SURE from the noisy light field alone "
@@ -47,16 +55,22 @@ def add_parser(sub) -> None:
     p.set_defaults(run=run)
 
 
+def focus_slopes(kind: str, slope_range: tuple[float, float]) -> dict:
+    """The slope parameters of a passband family focused on ``slope_range``: a plane at its
+    middle, fans over all of it, none for the slope-free families."""
+    lo, hi = slope_range
+    if kind == "plane":
+        return {"slope": (lo + hi) / 2}
+    if kind in ("dualfan", "hyperfan"):
+        return {"slope1": lo, "slope2": hi}
+    return {}
+
+
 def _passbands(scene, lf, auto: bool):
     """(label, Passband, tuning info or None) for each filter of the comparison."""
-    lo, hi = scene.grid.slope_range if scene.grid.slope_range is not None else (0.0, 0.0)
     out = []
     for label, kind, params in FILTERS:
-        slopes = {}
-        if kind == "plane":
-            slopes = {"slope": (lo + hi) / 2}
-        elif kind in ("dualfan", "hyperfan"):
-            slopes = {"slope1": lo, "slope2": hi}
+        slopes = focus_slopes(kind, scene.grid.slope_range)
         if auto:  # the focus range is the scene's; SURE picks the bandwidths
             from ..tune import auto as tune_auto
 
@@ -68,49 +82,55 @@ def _passbands(scene, lf, auto: bool):
 
 
 def run(args: argparse.Namespace) -> int:
-    from .. import figures, metrics, reference, simulate
+    import gpulf
+
+    from .. import figures, metrics, simulate
+    from ..errors import ParameterError
     from ..io import write_image
 
+    scene = simulate.load_scene(args.scene)
+    if scene.grid.slope_range is None:
+        raise ParameterError(f"scene {scene.name or args.scene!r} has no geometry.slope_range: nothing to focus on")
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
-    scene = simulate.load_scene(args.scene)
     t0 = time.perf_counter()
     rendered = simulate.render(scene, seed=args.seed)
-    target = simulate.render(simulate.focus_target(scene)).clean
     t_sim = time.perf_counter() - t0
     noisy = rendered.observed
     ct = ((noisy.shape[0] - 1) // 2, (noisy.shape[1] - 1) // 2)
-    ref = target[ct]
+    ref = rendered.reference[ct]
 
     def score(img):
-        return metrics.psnr(img, ref), metrics.ssim(img, ref)
+        row = {"psnr": metrics.psnr(img, ref), "ssim": metrics.ssim(img, ref)}
+        if rendered.meta["checker_masks"]:
+            row["cnr"] = rendered.cnr(img)
+        return row
 
-    rows = [{"filter": "noisy input", "passband": "-", **dict(zip(("psnr", "ssim"), score(noisy[ct]))), "time_s": 0.0}]
+    rows = [{"filter": "noisy input", "passband": "-", **score(noisy[ct]), "time_s": 0.0}]
     images = [noisy[ct]]
     labels = ["input"]
     for label, pb, tuned in _passbands(scene, noisy, args.auto):
         t1 = time.perf_counter()
-        H = pb(noisy.shape[:4])
-        y = reference.filter_fft(noisy, H)
+        y = gpulf.filter(noisy, pb)
         dt = time.perf_counter() - t1
-        psnr, ssim = score(y[ct])
-        row = {"filter": label, "passband": pb.describe(), "psnr": psnr, "ssim": ssim, "time_s": dt}
+        row = {"filter": label, "passband": pb.describe(), **score(y[ct]), "time_s": dt}
         if tuned is not None:
             row["predicted_psnr"] = float(10 * np.log10(1.0 / max(tuned.predicted_mse, 1e-30)))
             row["tune_time_s"] = tuned.time_s
         rows.append(row)
         images.append(y[ct])
-        labels.append(f"{label} {psnr:.1f}dB")
+        labels.append(f"{label} {row['psnr']:.1f}dB")
     images += [ref, rendered.clean[ct]]
-    labels += ["target (in range)", "clean (all layers)"]
-    images[0] = np.clip(images[0], 0, 1)
+    labels += ["reference", "clean (all layers)"]
+    images = [np.clip(im, 0, 1) for im in images]
     labels[0] = f"input {rows[0]['psnr']:.1f}dB"
 
     sheet = figures.contact_sheet(images, labels, columns=4, scale=2 if ref.shape[0] <= 160 else 1)
     write_image(out_dir / "contact_sheet.png", sheet, srgb=False)
     _write_json(out_dir / "results.json", {
-        "scene": scene.to_dict(), "seed": rendered.seed, "view": list(ct), "reference": "in-range layers, noise-free",
-        "simulate_s": t_sim, "rows": rows,
+        "scene": scene.to_dict(), "seed": rendered.seed, "view": list(ct),
+        "reference": "layers in focus through the deterministic effects (gpulf.simulate.Rendered.reference)",
+        "simulate_s": t_sim, "timings": rendered.meta["timings"], "rows": rows,
     })
     _print_table(rows, scene, noisy.shape, ct, out_dir)
     best = max(rows[1:], key=lambda r: r["psnr"])
@@ -131,13 +151,18 @@ def _write_json(path: Path, obj) -> None:
 def _print_table(rows, scene, shape, ct, out_dir: Path) -> None:
     nt, ns, nv, nu, nc = shape
     print(f"scene '{scene.name}': {nt}x{ns} views of {nv}x{nu}x{nc}; scored on view {ct} "
-          "against the noise-free in-range layers")
+          "against the scene's reference (the layers in focus, noise-free)")
     auto = any("predicted_psnr" in r for r in rows)
-    head = "| filter | passband | PSNR (dB) | SSIM | time (s) |" + (" SURE PSNR (dB) |" if auto else "")
+    cnr = any(r.get("cnr") is not None for r in rows)
+    head = ("| filter | passband | PSNR (dB) | SSIM |" + (" CNR |" if cnr else "") + " time (s) |"
+            + (" SURE PSNR (dB) |" if auto else ""))
     print(head)
     print("|" + "---|" * (head.count("|") - 1))
     for r in rows:
-        line = f"| {r['filter']} | {r['passband']} | {r['psnr']:.2f} | {r['ssim']:.3f} | {r['time_s']:.3f} |"
+        line = f"| {r['filter']} | {r['passband']} | {r['psnr']:.2f} | {r['ssim']:.3f} |"
+        if cnr:
+            line += f" {r['cnr']:.2f} |"
+        line += f" {r['time_s']:.3f} |"
         if auto:
             line += f" {r['predicted_psnr']:.2f} |" if "predicted_psnr" in r else " - |"
         print(line)
