@@ -37,9 +37,10 @@ degrees off axis the path is 0.4 % longer than the depth).
 
 The integral is Gauss-Legendre quadrature in ``ln(1 + zeta / z0)``, ``z0`` the lamp's
 distance from the grid centre, which resolves the near depths where the beam enters the
-view; to infinity (open water) it runs to a depth where the remainder is below 1e-6 of
-``S``. :data:`NODES` nodes give a relative error below 1e-4 on the shipped scenes (tested
-against adaptive quadrature).
+view, with :data:`NODES_PER_UNIT` nodes per unit of that variable (at most
+:data:`MAX_NODES`); to infinity (open water) it runs to a depth where the remainder is below
+1e-6 of ``S``. The relative error is below 1e-4 on the shipped scenes (tested against
+adaptive quadrature).
 
 Lengths are in the unit of the geometry (metres in the shipped scenes); ``c`` per that unit.
 """
@@ -55,10 +56,11 @@ from scipy import special
 from .errors import ParameterError
 from .geometry import Geometry
 
-__all__ = ["Lamp", "transmittance", "ambient", "lamp_scatter", "rays", "check_clear", "NODES"]
+__all__ = ["Lamp", "transmittance", "ambient", "lamp_scatter", "rays", "check_clear", "NODES_PER_UNIT", "MAX_NODES"]
 
-#: Gauss-Legendre nodes of the lamp integral.
-NODES = 48
+#: Gauss-Legendre nodes of the lamp integral per unit of ``ln(1 + zeta / z0)``, and at most.
+NODES_PER_UNIT = 14
+MAX_NODES = 128
 _CHUNK = 1 << 16  # samples per block: keeps the per-node temporaries in cache
 
 
@@ -90,9 +92,11 @@ class Lamp:
 
     def lobe(self, cos_phi: np.ndarray) -> np.ndarray:
         """The beam's relative intensity at angle ``phi`` off its axis (given ``cos phi``):
-        ``1 / (1 + exp((cos half_angle - cos phi) / (edge sin half_angle)))``, near the edge
-        ``1 / (1 + exp((phi - half_angle) / edge))``."""
-        return special.expit((cos_phi - math.cos(self.half_angle)) / (math.sin(self.half_angle) * self.edge))
+        ``L(phi) / L(0)`` with ``L = 1 / (1 + exp((cos half_angle - cos phi) / (edge sin half_angle)))``,
+        near the edge ``1 / (1 + exp((phi - half_angle) / edge))``: 1 on the axis, 1/2 (to
+        within 1 % for ``half_angle > 4 edge``) at ``half_angle``."""
+        cos_a, scale = math.cos(self.half_angle), math.sin(self.half_angle) * self.edge
+        return special.expit((cos_phi - cos_a) / scale) / special.expit((1.0 - cos_a) / scale)
 
 
 def transmittance(attenuation: np.ndarray, z) -> np.ndarray:
@@ -139,7 +143,7 @@ def check_clear(lamp: Lamp, geometry: Geometry, views: tuple[int, int], where: s
         )
 
 
-def lamp_scatter(lamp: Lamp, attenuation: np.ndarray, ray, z, nodes: int = NODES) -> np.ndarray:
+def lamp_scatter(lamp: Lamp, attenuation: np.ndarray, ray, z, nodes_per_unit: float = NODES_PER_UNIT) -> np.ndarray:
     """``S(z)``: lamp light scattered back by the water in front of depth ``z`` (module docstring).
 
     Parameters
@@ -151,8 +155,8 @@ def lamp_scatter(lamp: Lamp, attenuation: np.ndarray, ray, z, nodes: int = NODES
         From :func:`rays`, broadcastable.
     z : float or ndarray
         Depth of the surface per sample, > 0; ``inf`` for open water.
-    nodes : int
-        Gauss-Legendre nodes.
+    nodes_per_unit : float
+        Gauss-Legendre nodes per unit of ``ln(1 + zeta / z0)`` (module docstring).
 
     Returns
     -------
@@ -166,11 +170,11 @@ def lamp_scatter(lamp: Lamp, attenuation: np.ndarray, ray, z, nodes: int = NODES
     rows = max(1, _CHUNK // max(1, math.prod(shape[1:]))) if shape else 1
     for lo in range(0, shape[0] if shape else 1, rows):
         part = [a[lo:lo + rows] if a.ndim and a.shape[0] > 1 else a for a in arrays]
-        out[(slice(None), slice(lo, lo + rows)) if shape else (slice(None),)] = _scatter_block(lamp, c, *part, nodes)
+        out[(slice(None), slice(lo, lo + rows)) if shape else (slice(None),)] = _scatter_block(lamp, c, *part, nodes_per_unit)
     return np.moveaxis(out, 0, -1) * np.asarray(lamp.strength, dtype=np.float32)
 
 
-def _scatter_block(lamp: Lamp, c: np.ndarray, ox, oy, dx, dy, z, nodes: int) -> np.ndarray:
+def _scatter_block(lamp: Lamp, c: np.ndarray, ox, oy, dx, dy, z, nodes_per_unit: float) -> np.ndarray:
     """The quadrature on broadcastable arrays (a fronto-parallel surface keeps the x and y
     terms separable, so most of the work is on small arrays); result ``(C, *shape)``."""
     lx, ly, lz = lamp.position
@@ -183,6 +187,7 @@ def _scatter_block(lamp: Lamp, c: np.ndarray, ox, oy, dx, dy, z, nodes: int) -> 
     lam = np.log1p(np.minimum(z, far) / z0)
     shape = np.broadcast_shapes(ox.shape, oy.shape, dx.shape, dy.shape, z.shape)
     acc = np.zeros((c.size, *shape), dtype=np.float32)
+    nodes = min(MAX_NODES, max(8, math.ceil(nodes_per_unit * float(lam.max()))))
     xg, wg = np.polynomial.legendre.leggauss(nodes)
     for xj, wj in zip(((xg + 1.0) / 2.0).tolist(), (wg / 2.0).tolist()):
         e = np.exp(xj * lam)
