@@ -12,9 +12,9 @@ Degradations, through :func:`gpulf.simulate.apply_effects`:
 
 - ``gaussian``: white Gaussian noise of sigma 10**(-14/20) = 0.2 (input PSNR 14 dB),
   scored against the capture;
-- ``lowlight``: the camera of the paper's Fig. 14 with the parameters of
-  ``gpulf/scenes/lowlight.toml`` (shot and read noise, gain, 6-bit quantization, salt and
-  pepper). The camera's output has mean ``gain x`` (up to saturation), so it is fed
+- ``lowlight``: the camera of the paper's Fig. 14 with the parameters :data:`LOWLIGHT` (shot
+  and read noise, gain, salt and pepper, then 6-bit quantization; milder than the
+  ``gpulf/scenes/lowlight.toml`` scene, which is at the paper's severity). The camera's output has mean ``gain x`` (up to saturation), so it is fed
   ``capture / gain`` (``photons / gain`` electrons at the capture's full scale) and its
   output, of the capture's mean, is scored against the capture like the other setting.
 
@@ -67,6 +67,9 @@ from gpulf import simulate as sm  # noqa: E402
 DATA = ROOT.parent / "shared" / "data"
 FAMILIES = ("plane", "dualfan", "hypercone", "hyperfan", "gaussian")
 SETTINGS = ("gaussian", "lowlight")
+#: The low-light camera chain of the ``lowlight`` setting (about 25 electrons per sample).
+LOWLIGHT = [{"type": "lowlight", "photons": 200, "read_noise": 3.0, "gain": 4.0, "salt_pepper": 0.005},
+            {"type": "quantise", "levels": 64}]
 TUNINGS = ("sure", "oracle")
 SIGMA_14DB = 10 ** (-14 / 20)
 LYTRO_SLOPES = (-0.5, 0.6)
@@ -111,9 +114,8 @@ def degrade(x: np.ndarray, setting: str, seed: int) -> tuple[np.ndarray, dict]:
     if setting == "gaussian":
         effects = [{"type": "gaussian", "sigma": SIGMA_14DB}]
         return sm.apply_effects(x, effects, seed), {"effects": effects}
-    low = sm.load_scene("lowlight")
-    effects = low.to_dict()["effects"]
-    params = low.effects[0][1]
+    effects = LOWLIGHT
+    params = effects[0]
     # the camera sees capture / gain, so that its gained output has the capture's mean
     dim = x / np.float32(params["gain"])
     return sm.apply_effects(dim, effects, seed), {
@@ -201,7 +203,7 @@ def markdown(rows: list[dict], meta: dict) -> str:
         f"{meta['date']}.",
         "",
         "Centre-view PSNR (dB) / SSIM against the capture (gaussian: sigma 0.2 noise; lowlight: the "
-        "lowlight.toml camera fed capture / gain, whose output has the capture's mean). The Lytro "
+        "LOWLIGHT camera fed capture / gain, whose output has the capture's mean). The Lytro "
         "reference is a capture with its own noise and demosaicing artefacts; HCI is rendered. "
         "Tuning: SURE = gpulf.tune.auto (no ground truth), oracle = gpulf.tune.oracle (true 4D error "
         "against the reference). Filters: gpulf.reference.filter_fft, circular, clamped.",

@@ -1,9 +1,10 @@
 """Backscatter compensation for imaging through turbid water (the paper's Section 7.1).
 
-Light scattered back towards the camera by the water adds a veil to every pixel,
-``B_inf (1 - exp(-c z))`` for a surface at distance ``z`` (the ``backscatter`` effect of
-:mod:`gpulf.simulate`), shaped further by the lighting. The veil follows depth and lighting,
-not texture, so it is smooth across the image: it is estimated as the low-frequency part of
+Light scattered back towards the camera by the water adds a veil to every pixel: ambient
+light, ``B_inf (1 - exp(-c z))`` for a surface at distance ``z``, and the light of a lamp
+beside the camera, gathered mostly close to the camera where its beam enters the view
+(:mod:`gpulf.medium`; the ``backscatter`` effect of :mod:`gpulf.simulate`). The veil follows
+depth and lighting, not texture, so it is smooth across the image: it is estimated as the low-frequency part of
 each view, a wide Gaussian lowpass in ``(v, u)`` (:func:`estimate`), and subtracted
 (:func:`remove`). :func:`compensate` does both; :func:`filter_with_compensation` wraps a focus
 filter (e.g. the hyperfan) with the compensation before or after it.

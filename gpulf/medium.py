@@ -90,13 +90,18 @@ class Lamp:
     edge: float
     strength: np.ndarray
 
-    def lobe(self, cos_phi: np.ndarray) -> np.ndarray:
+    def lobe(self, cos_phi, out: np.ndarray | None = None) -> np.ndarray:
         """The beam's relative intensity at angle ``phi`` off its axis (given ``cos phi``):
         ``L(phi) / L(0)`` with ``L = 1 / (1 + exp((cos half_angle - cos phi) / (edge sin half_angle)))``,
         near the edge ``1 / (1 + exp((phi - half_angle) / edge))``: 1 on the axis, 1/2 (to
-        within 1 % for ``half_angle > 4 edge``) at ``half_angle``."""
+        within 1 % for ``half_angle > 4 edge``) at ``half_angle``. ``out`` (float array of
+        ``cos_phi``'s shape, may be ``cos_phi`` itself) receives the result."""
         cos_a, scale = math.cos(self.half_angle), math.sin(self.half_angle) * self.edge
-        return special.expit((cos_phi - cos_a) / scale) / special.expit((1.0 - cos_a) / scale)
+        x = np.asarray(np.subtract(cos_phi, cos_a, out=out))
+        x /= scale
+        special.expit(x, out=x)
+        x /= special.expit((1.0 - cos_a) / scale)
+        return x
 
 
 def transmittance(attenuation: np.ndarray, z) -> np.ndarray:
@@ -189,14 +194,24 @@ def _scatter_block(lamp: Lamp, c: np.ndarray, ox, oy, dx, dy, z, nodes_per_unit:
     acc = np.zeros((c.size, *shape), dtype=np.float32)
     nodes = min(MAX_NODES, max(8, math.ceil(nodes_per_unit * float(lam.max()))))
     xg, wg = np.polynomial.legendre.leggauss(nodes)
+    d2, d, w, t = (np.empty(shape, dtype=np.float32) for _ in range(4))  # reused: no allocation per node
     for xj, wj in zip(((xg + 1.0) / 2.0).tolist(), (wg / 2.0).tolist()):
         e = np.exp(xj * lam)
         zeta = z0 * (e - 1.0)
         px, py, pz = ox + zeta * dx - lx, oy + zeta * dy - ly, zeta - lz
-        d2 = px * px + py * py + pz * pz
-        d = np.sqrt(d2)
-        weight = (wj * z0) * lam * e * lamp.lobe((px * ax + py * ay + pz * az) / d) / d2
-        path = zeta + d
+        np.add(px * px, py * py, out=d2)
+        d2 += pz * pz
+        np.sqrt(d2, out=d)
+        np.add(px * ax, py * ay, out=w)
+        w += pz * az
+        w /= d  # cos phi
+        lamp.lobe(w, out=w)
+        w *= (wj * z0) * lam * e
+        w /= d2
+        d += zeta  # the path: lamp to point to camera
         for k in range(c.size):
-            acc[k] += weight * np.exp(-float(c[k]) * path)
+            np.multiply(d, -float(c[k]), out=t)
+            np.exp(t, out=t)
+            t *= w
+            acc[k] += t
     return acc
