@@ -76,7 +76,9 @@ def _passbands(r: simulate.Rendered, rule: str) -> dict:
 def _scores(y: np.ndarray, r: simulate.Rendered) -> dict:
     ct = tuple((n - 1) // 2 for n in y.shape[:2])
     ref = r.reference
+    per_view = [metrics.psnr(y[t, s], ref[t, s]) for t in range(y.shape[0]) for s in range(y.shape[1])]
     row = {"psnr_all": metrics.psnr(y, ref), "psnr_centre": metrics.psnr(y[ct], ref[ct]),
+           "psnr_view_min": min(per_view), "psnr_view_max": max(per_view),
            "ssim_centre": metrics.ssim(y[ct], ref[ct])}
     cnr = r.cnr(y[ct])
     if cnr is not None:
@@ -99,6 +101,22 @@ def _render(name: str, reps: int) -> tuple[simulate.Rendered, dict]:
     return r, med
 
 
+def scatter_rejected(r: simulate.Rendered, pbs: dict) -> dict:
+    """For a scene in water: the fraction of the variance of the scattered light alone (the
+    scene's medium over open water, no layers) that each passband removes, away from the
+    borders."""
+    water = [e for e in r.scene.to_dict()["effects"] if simulate.EFFECTS[e["type"]].stage == "medium"]
+    x = simulate.render({**r.scene.to_dict(), "layers": [], "effects": water}).observed.astype(np.float64)
+    inner = tuple(slice(n // 8, n - n // 8) for n in x.shape[2:4])
+    mean = x.mean(axis=(0, 1, 2, 3))
+    before = ((x - mean)[:, :, inner[0], inner[1]] ** 2).mean()
+    out = {}
+    for label, (pb, _) in pbs.items():
+        y = gpulf.filter(x.astype(np.float32), pb, clamp=False)
+        out[f"scatter_rejected_{label}"] = 1.0 - ((y - mean)[:, :, inner[0], inner[1]] ** 2).mean() / before
+    return out
+
+
 def scene_rows(name: str, reps: int, log) -> tuple[list[dict], dict, list]:
     r, timing = _render(name, reps)
     log(f"{name}: {r.observed.shape}, render {timing['render_s']:.2f} s")
@@ -107,9 +125,14 @@ def scene_rows(name: str, reps: int, log) -> tuple[list[dict], dict, list]:
             "slope_range": list(r.scene.grid.slope_range)}
     rows = [{**base, "rule": "-", "filter": "input", "passband": "-", **_scores(r.observed, r)}]
     images = [r.observed[ct]]
+    extra = {}
     for rule in ("generic", "sure"):
         outs = {}
-        for label, (pb, tuned) in _passbands(r, rule).items():
+        pbs = _passbands(r, rule)
+        if rule == "generic" and any(simulate.EFFECTS[k].stage == "medium" for k, _ in r.scene.effects):
+            extra = scatter_rejected(r, pbs)
+            log(f"  scattered light rejected: {extra}")
+        for label, (pb, tuned) in pbs.items():
             tm, y = timeit(lambda pb=pb: gpulf.filter(r.observed, pb), reps=reps, warmup=1, result=True)
             outs[label] = {**base, "rule": rule, "filter": label, "passband": pb.describe(), **_scores(y, r),
                            "filter_s": tm["median_s"], "filter_min_s": tm["min_s"], "filter_max_s": tm["max_s"],
@@ -125,7 +148,7 @@ def scene_rows(name: str, reps: int, log) -> tuple[list[dict], dict, list]:
             f"(centre); {outs['hyperfan']['margin_psnr_all']:+.2f} dB all views")
     images.append(r.reference[ct])
     timing = {"scene": name, **timing, "effects": [k for k, _ in r.scene.effects],
-              "input_psnr_all": rows[0]["psnr_all"]}
+              "input_psnr_all": rows[0]["psnr_all"], **extra}
     return rows, timing, images
 
 
@@ -134,15 +157,16 @@ def summarise(res: dict) -> str:
     fmt = {k: ".2f" for k in ("psnr_all", "psnr_centre", "cnr_centre", "margin_psnr_all", "margin_psnr_centre",
                               "margin_cnr_centre", "time_vs_planar")}
     fmt.update({"ssim_centre": ".3f", "filter_s": ".3f", "sure_s": ".2f"})
-    cols = ["scene", "rule", "filter", "passband", "psnr_all", "psnr_centre", "ssim_centre", "cnr_centre",
-            "filter_s", "time_vs_planar", "sure_s"]
+    fmt.update({"psnr_view_min": ".2f", "psnr_view_max": ".2f"})
+    cols = ["scene", "rule", "filter", "passband", "psnr_all", "psnr_centre", "psnr_view_min", "psnr_view_max",
+            "ssim_centre", "cnr_centre", "filter_s", "time_vs_planar", "sure_s"]
     lines = [
         f"Machine: {m['cpu']}, {m['cores']} cores; Python {m['python']}, NumPy {m['numpy']}, SciPy {m['scipy']}, "
         f"gpulf {m['gpulf']}. {res['date']}; load average {res['load_average_start_end'][0]:.2f} at the start, "
         f"{res['load_average_start_end'][1]:.2f} at the end; {res['run_seconds']:.0f} s.",
         "",
-        "PSNR (dB) against each scene's reference, over all views and on the centre view; SSIM and CNR on the "
-        "centre view. Filters: gpulf.filter (linear, clamped). Rules: generic = the demo's fixed bandwidths, "
+        "PSNR (dB) against each scene's reference, over all views, on the centre view, and the worst and "
+        "best single view; SSIM and CNR on the centre view. Filters: gpulf.filter (linear, clamped). Rules: generic = the demo's fixed bandwidths, "
         "sure = gpulf.tune.auto with the slopes on the scene's range. filter_s: design + filtering, median of "
         f"{res['args']['reps']}; time_vs_planar: the hyperfan's filter time over planar's, same run.",
         "",
@@ -160,6 +184,12 @@ def summarise(res: dict) -> str:
     effect_cols = [f"{kind}_s" for kind in simulate.EFFECTS if any(f"{kind}_s" in t for t in res["timings"])]
     lines.append(markdown(res["timings"], ["scene", "render_s", "layers_s", *effect_cols],
                           {k: ".3f" for k in ("render_s", "layers_s", *effect_cols)}))
+    water = [t for t in res["timings"] if "scatter_rejected_planar" in t]
+    if water:
+        lines += ["", "Fraction of the variance of the water's scattered light alone (no layers) that the generic "
+                      "passbands remove:", "",
+                  markdown(water, ["scene", "scatter_rejected_planar", "scatter_rejected_hyperfan"],
+                           {"scatter_rejected_planar": ".4f", "scatter_rejected_hyperfan": ".4f"})]
     return "\n".join(lines)
 
 
