@@ -111,7 +111,9 @@ def run(args: argparse.Namespace) -> int:
     rows = [{"filter": "noisy input", "passband": "-", **score(noisy[ct]), "time_s": 0.0}]
     images = [noisy[ct]]
     labels = ["input"]
-    for label, pb, tuned in _passbands(scene, noisy, args.auto):
+    passbands = _passbands(scene, noisy, args.auto)
+    gpulf.filter(noisy[:, :, :8, :8], passbands[0][1])  # one-time costs (imports, set-up) stay out of the times
+    for label, pb, tuned in passbands:
         t1 = time.perf_counter()
         y = gpulf.filter(noisy, pb)
         dt = time.perf_counter() - t1
