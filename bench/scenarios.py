@@ -144,8 +144,9 @@ def scene_rows(name: str, reps: int, log) -> tuple[list[dict], dict, list]:
             if key in outs["hyperfan"]:
                 outs["hyperfan"][f"margin_{key}"] = outs["hyperfan"][key] - outs["planar"][key]
         rows += [outs["planar"], outs["hyperfan"]]
-        log(f"  {rule}: planar {outs['planar']['psnr_centre']:.2f} dB, hyperfan {outs['hyperfan']['psnr_centre']:.2f} dB "
-            f"(centre); {outs['hyperfan']['margin_psnr_all']:+.2f} dB all views")
+        hf = outs["hyperfan"]
+        log(f"  {rule}: planar {outs['planar']['psnr_centre']:.2f} dB, hyperfan {hf['psnr_centre']:.2f} dB "
+            f"(centre); {hf['margin_psnr_all']:+.2f} dB all views")
     images.append(r.reference[ct])
     timing = {"scene": name, **timing, "effects": [k for k, _ in r.scene.effects],
               "input_psnr_all": rows[0]["psnr_all"], **extra}
@@ -166,9 +167,10 @@ def summarise(res: dict) -> str:
         f"{res['load_average_start_end'][1]:.2f} at the end; {res['run_seconds']:.0f} s.",
         "",
         "PSNR (dB) against each scene's reference, over all views, on the centre view, and the worst and "
-        "best single view; SSIM and CNR on the centre view. Filters: gpulf.filter (linear, clamped). Rules: generic = the demo's fixed bandwidths, "
-        "sure = gpulf.tune.auto with the slopes on the scene's range. filter_s: design + filtering, median of "
-        f"{res['args']['reps']}; time_vs_planar: the hyperfan's filter time over planar's, same run.",
+        "best single view; SSIM and CNR on the centre view. Filters: gpulf.filter (linear, clamped). "
+        "Rules: generic = the demo's fixed bandwidths, sure = gpulf.tune.auto with the slopes on the scene's "
+        f"range. filter_s: design + filtering, median of {res['args']['reps']}; time_vs_planar: the "
+        "hyperfan's filter time over planar's, same run.",
         "",
         markdown(res["rows"], cols, fmt),
         "",

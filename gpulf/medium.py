@@ -138,7 +138,9 @@ def check_clear(lamp: Lamp, geometry: Geometry, views: tuple[int, int], where: s
     would pass through the lamp, where the integrand has a pole."""
     lx, ly, lz = lamp.position
     if lz > 0:
-        raise ParameterError(f"{where}: the lamp must be in or behind the camera plane (position z <= 0), got z = {lz:g}")
+        raise ParameterError(
+            f"{where}: the lamp must be in or behind the camera plane (position z <= 0), got z = {lz:g}"
+        )
     x, y, _, _ = rays(geometry, views, (1, 1), np.arange(views[0])[:, None], np.arange(views[1])[None, :], 0, 0)
     gap = float(np.sqrt((x - lx) ** 2 + (y - ly) ** 2 + lz**2).min())
     if gap < geometry.spacing:
@@ -170,13 +172,14 @@ def lamp_scatter(lamp: Lamp, attenuation: np.ndarray, ray, z, nodes_per_unit: fl
     c = np.asarray(attenuation, dtype=np.float64)
     arrays = [np.asarray(a, dtype=np.float32) for a in (*ray, z)]
     shape = np.broadcast_shapes(*(a.shape for a in arrays))
-    arrays = [a.reshape((1,) * (len(shape) - a.ndim) + a.shape) for a in arrays]
-    out = np.empty((c.size, *shape), dtype=np.float32)
-    rows = max(1, _CHUNK // max(1, math.prod(shape[1:]))) if shape else 1
-    for lo in range(0, shape[0] if shape else 1, rows):
-        part = [a[lo:lo + rows] if a.ndim and a.shape[0] > 1 else a for a in arrays]
-        out[(slice(None), slice(lo, lo + rows)) if shape else (slice(None),)] = _scatter_block(lamp, c, *part, nodes_per_unit)
-    return np.moveaxis(out, 0, -1) * np.asarray(lamp.strength, dtype=np.float32)
+    full = shape or (1,)  # blocks split the first axis
+    arrays = [a.reshape((1,) * (len(full) - a.ndim) + a.shape) for a in arrays]
+    out = np.empty((c.size, *full), dtype=np.float32)
+    rows = max(1, _CHUNK // max(1, math.prod(full[1:])))
+    for lo in range(0, full[0], rows):
+        part = [a[lo:lo + rows] if a.shape[0] > 1 else a for a in arrays]
+        out[:, lo:lo + rows] = _scatter_block(lamp, c, *part, nodes_per_unit)
+    return (np.moveaxis(out, 0, -1) * np.asarray(lamp.strength, dtype=np.float32)).reshape(*shape, c.size)
 
 
 def _scatter_block(lamp: Lamp, c: np.ndarray, ox, oy, dx, dy, z, nodes_per_unit: float) -> np.ndarray:

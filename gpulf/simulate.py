@@ -904,12 +904,13 @@ def _render_refractor(params, grid, comp, layer, lens=None):
     behind = comp.layers[:layer]
     kept = None
     if comp.kept is not None:  # what the patch shows is in focus if it appears in focus
-        kept = frozenset(j for j, (kind, p) in enumerate(behind) if _meets(comp.grid.slope_range, (lens.apparent(p["slope"]),) * 2))
+        kept = frozenset(j for j, (_, p) in enumerate(behind)
+                         if _meets(comp.grid.slope_range, (lens.apparent(p["slope"]),) * 2))
     sub = _Compositor(grid, comp.background, None, kept, behind)
     for j, (kind, p) in enumerate(behind):
         LAYERS[kind].render(p, grid, sub, j, lens)
-    (p_, q, r, w), _ = _plane_maps(grid, params["slope"])
-    alpha = params["opacity"] * np.broadcast_to(_extent_alpha(params["extent"], *_layer_coords(grid, p_, q, r, w, False)),
+    own, _ = _plane_maps(grid, params["slope"])  # the patch's own coordinates
+    alpha = params["opacity"] * np.broadcast_to(_extent_alpha(params["extent"], *_layer_coords(grid, *own, False)),
                                                 grid.shape[:4])
     tint = params["color"].astype(np.float32)
     comp.over(_ALL, sub.clean * tint, alpha, sub.slopes, layer, reference=None if sub.ref is None else sub.ref * tint)
@@ -946,7 +947,8 @@ LAYERS: dict[str, LayerType] = {
     "particles": LayerType(
         "particles", _COMMON + ("slope_range", "count", "density", "radius", "intensity", "shape", "seed"),
         _check_particles, _render_particles,
-        "Opaque discs (erf edge of std 0.6 px) or Gaussian blobs, each at its own slope uniform in slope_range=[lo,hi]: "
+        "Opaque discs (erf edge of std 0.6 px) or Gaussian blobs, each at its own slope uniform in "
+        "slope_range=[lo,hi]: "
         "count or density (per pixel), radius (px, number or [lo,hi], [1,3]), intensity "
         "(number or [lo,hi], [0.6,1]), shape ('disc'|'blob'), seed, color, opacity.",
     ),
@@ -993,10 +995,6 @@ class Context:
 
 #: The default of an effect key that has none: the scene must give it.
 REQUIRED = type("Required", (), {"__repr__": lambda self: "REQUIRED"})()
-
-#: Effect stages: the medium acts on each layer's light, the camera on the composited field.
-STAGES = ("medium", "camera")
-
 
 @dataclass(frozen=True)
 class Effect:
@@ -1554,19 +1552,20 @@ def render(scene: Scene | Mapping[str, Any] | str | os.PathLike, seed: int | Non
     light = _Light(water, grid, scene.layers) if water else None
     kept = None
     if grid.slope_range is not None:
-        kept = frozenset(i for i, (kind, p) in enumerate(scene.layers) if _meets(grid.slope_range, _layer_slopes(kind, p)))
+        kept = frozenset(i for i, (kind, p) in enumerate(scene.layers)
+                         if _meets(grid.slope_range, _layer_slopes(kind, p)))
     t0 = time.perf_counter()
     comp = _Compositor(grid, scene.background, light, kept, scene.layers)
     for i, (kind, params) in enumerate(scene.layers):
         LAYERS[kind].render(params, grid, comp, i)
     timings = {"layers_s": time.perf_counter() - t0 - (sum(light.seconds) if light else 0.0), "effects": []}
-    if light:
-        timings["effects"] += [{"index": i, "type": kind, "seconds": s} for (i, kind, _), s in zip(water, light.seconds)]
+    for (i, kind, _), t in zip(water, light.seconds if light else ()):
+        timings["effects"].append({"index": i, "type": kind, "seconds": t})
     clean = np.clip(comp.clean, 0.0, 1.0)
     ctx = Context(grid, comp.slopes, comp.visible)
     camera = [e for e in staged if EFFECTS[e[1]].stage == "camera"]
     observed = _run_effects(comp.light_field, camera, seed, ctx, timings["effects"])
-    if observed is clean or observed is comp.clean:
+    if observed is comp.clean:  # no effect: never the same array as clean
         observed = clean.copy()
     reference = None
     if comp.ref is not None:
