@@ -27,14 +27,19 @@ def test_missing_clean_folder_fails_before_writing_out(tmp_path, capsys, scene_f
     out = tmp_path / "out.npz"
     assert main(["simulate", scene_file, str(out), "--clean", str(tmp_path / "nope" / "clean.npz")]) == 1
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "--clean" in err[0] and "nope" in err[0]
+    assert len(err) == 1 and "does not exist" in err[0] and "nope" in err[0]
     assert not out.exists() and os.listdir(tmp_path) == ["small.json"]
 
 
-@pytest.mark.parametrize("bad, words", [("same", "same file"), ("folder", "is a folder"), ("txt", ".npz")])
+@pytest.mark.parametrize("bad, words", [("same", "named twice"), ("folder", "is a folder"), ("txt", ".npz"),
+                                        ("scene", "is the input")])
 def test_bad_outputs_are_usage_errors(tmp_path, capsys, scene_file, bad, words):
     out = tmp_path / "out.npz"
-    other = {"same": str(out), "folder": str(tmp_path / "dir.npz"), "txt": str(tmp_path / "c.txt")}[bad]
+    other = {"same": str(out), "folder": str(tmp_path / "dir.npz"), "txt": str(tmp_path / "c.txt"),
+             "scene": scene_file[:-5] + ".npz"}[bad]
+    if bad == "scene":  # a scene file that happens to end in .npz must not be overwritten
+        os.replace(scene_file, other)
+        scene_file = other
     (tmp_path / "dir.npz").mkdir()
     assert main(["simulate", scene_file, str(out), "--clean", other]) == 2
     assert words in capsys.readouterr().err
@@ -47,10 +52,10 @@ def test_read_only_folder_is_refused(tmp_path, capsys, scene_file):
     ro.mkdir()
     ro.chmod(0o500)
     try:
-        assert main(["simulate", scene_file, str(tmp_path / "out.npz"), "--reference", str(ro / "r.npz")]) == 2
+        assert main(["simulate", scene_file, str(tmp_path / "out.npz"), "--reference", str(ro / "r.npz")]) == 1
     finally:
         ro.chmod(0o700)
-    assert "not writable" in capsys.readouterr().err and not (tmp_path / "out.npz").exists()
+    assert "r.npz" in capsys.readouterr().err and not (tmp_path / "out.npz").exists()
 
 
 def test_writes_observed_clean_and_reference(tmp_path, scene_file):

@@ -6,7 +6,6 @@ import argparse
 import os
 import sys
 import time
-from pathlib import Path
 
 
 def add_parser(sub) -> None:
@@ -28,37 +27,18 @@ def add_parser(sub) -> None:
     p.set_defaults(run=run)
 
 
-def check_outputs(paths) -> None:
-    """Refuse, before any work, outputs that could not all be written: a name not ending in
-    .npz, a missing or read-only folder, a folder in the file's place, one file named twice."""
-    from ..errors import InputFileNotFoundError, ParameterError
-
-    seen = {}
-    for option, path in paths:
-        if not path.endswith(".npz"):
-            raise ParameterError(f"{option}: output files must end in .npz, got {path!r}")
-        target = Path(path)
-        folder = target.parent if str(target.parent) else Path(".")
-        if not folder.is_dir():
-            raise InputFileNotFoundError(f"{option}: output folder does not exist: {folder}")
-        if not os.access(folder, os.W_OK | os.X_OK):
-            raise ParameterError(f"{option}: output folder is not writable: {folder}")
-        if target.is_dir():
-            raise ParameterError(f"{option}: {path} is a folder, not a file name")
-        key = os.path.realpath(target)
-        if key in seen:
-            raise ParameterError(f"{option} and {seen[key]} name the same file {path!r}")
-        seen[key] = option
-
-
 def run(args: argparse.Namespace) -> int:
     from .. import simulate
+    from .._atomic import check_outputs
     from ..errors import ParameterError
     from ..io import write
 
     outputs = [("OUT", args.out), ("--clean", args.clean), ("--reference", args.reference)]
     outputs = [(o, p) for o, p in outputs if p is not None]
-    check_outputs(outputs)
+    for option, path in outputs:
+        if not path.endswith(".npz"):
+            raise ParameterError(f"{option}: output files must end in .npz, got {path!r}")
+    check_outputs([p for _, p in outputs], [args.scene] if os.path.exists(args.scene) else [])  # before any work
     scene = simulate.load_scene(args.scene)
     if args.reference is not None and scene.grid.slope_range is None:
         raise ParameterError("--reference: the scene has no geometry.slope_range, so no reference")
