@@ -12,7 +12,7 @@ import sys
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 import gpulf
@@ -760,7 +760,11 @@ def test_render_shapes_and_ranges(views, size, channels, kinds, effects, seed):
     effects = sorted(effects, key=lambda e: e != "backscatter")  # the medium comes first
     spec = scene(views=views, size=size, channels=channels, layers=[layer_specs[k] for k in kinds],
                  effects=[effect_specs[e] for e in effects], geometry={"slope_range": [0.0, 0.5]})
-    r = sm.render(spec, seed=seed)
+    try:
+        r = sm.render(spec, seed=seed)
+    except ParameterError as exc:  # a slope ramp too steep for so small a view is refused, and says so
+        assert "slope_range" in str(exc) and min(size) <= 4, str(exc)
+        assume(False)
     shape = (*views, *size, channels)
     assert r.clean.shape == r.observed.shape == shape
     assert r.slopes.shape == r.visible.shape == shape[:4]
