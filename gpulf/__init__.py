@@ -31,7 +31,7 @@ __version__ = "0.1.0"
 
 _SUBMODULES = {
     "backends", "batch", "design", "figures", "fir", "fftengine", "geometry", "hybrid", "io",
-    "metrics", "noise", "planner", "reference", "simulate", "tune", "backscatter",
+    "metrics", "noise", "planner", "reference", "simulate", "tune", "backscatter", "view",
 }
 #: Functions re-exported from submodules, loaded on first use.
 _FUNCTIONS = {
