@@ -165,16 +165,16 @@ def test_command_lines_parse_to_the_same_passband(q):
     """The real CLI parser reads back the passband, view and kept taps the page used."""
     s = Settings.parse(q, (3, 3))
     lines = s.commands("in put.npz", "out.png")
-    assert lines["current"] == lines["render" if s.method == "spatial" else "filter"]
-    for name in ("render", "filter"):
+    assert lines["current"] == lines[s.method]
+    for name, command, method in (("spatial", "render", "spatial"), ("exact", "render", "fft"),
+                                  ("filter", "filter", "frequency")):
         argv = shlex.split(lines[name])
-        assert argv[:4] == ["gpulf", name, "in put.npz", "out.png"]
+        assert argv[:4] == ["gpulf", command, "in put.npz", "out.png"]
         args = build_parser().parse_args(argv[1:])
         assert passband_from_args(args) == s.passband()
-        assert tuple(args.view) == s.view
-    render = build_parser().parse_args(shlex.split(lines["render"])[1:])
-    assert render.keep == s.keep and render.backend == s.backend
-    assert build_parser().parse_args(shlex.split(lines["filter"])[1:]).method == "frequency"
+        assert tuple(args.view) == s.view and args.method == method
+    spatial = build_parser().parse_args(shlex.split(lines["spatial"])[1:])
+    assert spatial.keep == s.keep and spatial.backend == s.backend
     if s.family == "plane":
         assert s.passband().params["slope"] == pytest.approx(0.5)
 
@@ -300,7 +300,8 @@ def test_server_focus_info_and_commands(server, scene):
     assert lo <= min(SLOPES) + 0.2 and hi >= max(SLOPES) - 0.2  # the estimate spans the scene
     status, headers, body = get(server, "/api/settings.sh?slope1=0.1&slope2=0.3&method=exact")
     assert status == 200 and "attachment" in headers["Content-Disposition"]
-    assert "gpulf filter" in body.decode() and "--method frequency" in body.decode()
+    text = body.decode()
+    assert "--method fft" in text.splitlines()[2] and "gpulf filter" in text and "--method frequency" in text
 
 
 @pytest.mark.parametrize("path, status, words", [
@@ -393,10 +394,12 @@ def test_cli_serves_until_ctrl_c(scene_file):
             p.wait()
 
 
-def test_render_command_line_reproduces_the_served_view(server, tmp_path):
-    q = "slope1=0.1&slope2=0.6&bw=0.05&keep=0.02&backend=numpy&device=0&t=4&s=1"
+@pytest.mark.parametrize("method", ["spatial", "exact"])
+def test_render_command_line_reproduces_the_served_view(server, tmp_path, method):
+    q = f"slope1=0.1&slope2=0.6&bw=0.05&keep=0.02&backend=numpy&device=0&t=4&s=1&method={method}"
     status, _, body = get(server, "/api/render.png?" + q)
-    line = json.loads(get(server, "/api/commands?" + q)[2])["render"]
+    assert status == 200
+    line = json.loads(get(server, "/api/commands?" + q)[2])["current"]
     out = tmp_path / "cli.png"
     argv = shlex.split(line)
     argv[3] = str(out)
@@ -551,7 +554,7 @@ def test_page_shows_what_the_library_renders_as_controls_change(page, scene):
     np.testing.assert_array_equal(shown(d), exact_oracle(lf, dual, (1, 3)))
     assert "exact" in d.find_element(By.ID, "render-info").text
     command = d.find_element(By.ID, "command").text
-    assert command.startswith("gpulf filter") and "--dualfan 0.25 0.45" in command
+    assert command.startswith("gpulf render") and "--method fft" in command and "--dualfan 0.25 0.45" in command
 
 
 def test_page_two_handled_slider_drags_each_end(page, scene):

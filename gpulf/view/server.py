@@ -16,6 +16,7 @@ file system.
 ``GET /api/focus``         the slope at pixel ``v, u`` of view ``t, s`` (click-to-focus), among
                            slopes within ``limit`` (default 4) px/view, window ``radius`` 6
 ``GET /api/commands``      the equivalent ``gpulf render`` / ``gpulf filter`` lines, as JSON
+                           (:meth:`~gpulf.view.settings.Settings.commands`)
 ``GET /api/settings.sh``   the same, as a file to download
 =========================  ====================================================================
 
@@ -233,7 +234,8 @@ class _Handler(BaseHTTPRequestHandler):
         c = self.session.commands(settings)
         text = (f"# gpulf view: {settings.passband().describe()}, view {tuple(settings.view)}\n"
                 f"# the {settings.method} method, as shown:\n{c['current']}\n"
-                f"# spatial (FIR taps):\n{c['render']}\n# exact (FFT):\n{c['filter']}\n")
+                f"# spatial (FIR taps):\n{c['spatial']}\n# exact (the view by 2D FFTs):\n{c['exact']}\n"
+                f"# exact, the whole light field filtered (the same view to float32 round-off):\n{c['filter']}\n")
         self._send(200, text.encode(), "text/x-shellscript; charset=utf-8",
                    {"Content-Disposition": 'attachment; filename="gpulf-view-settings.sh"'})
 

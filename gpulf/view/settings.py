@@ -169,18 +169,22 @@ class Settings:
         Returns
         -------
         dict
-            ``render``: ``gpulf render`` with the spatial settings (kept taps, backend);
-            ``filter``: ``gpulf filter --method frequency`` (the exact method);
-            ``current``: the one of the two that the settings' method names.
+            ``spatial``: ``gpulf render --method spatial`` with the kept taps and backend;
+            ``exact``: ``gpulf render --method fft`` (the exact view by 2D FFTs, as the page's
+            exact method computes it); ``filter``: ``gpulf filter --method frequency``, the
+            whole light field filtered exactly, of which the view equals ``exact`` to float32
+            round-off; ``current``: ``spatial`` or ``exact``, as the settings' method says.
         """
         view = ["--view", str(self.view[0]), str(self.view[1])]
         pb = self._passband_args()
-        render = ["gpulf", "render", source, output, *pb, *view, "--keep", _num(self.keep)]
+        head = ["gpulf", "render", source, output, *pb, *view]
+        spatial = [*head, "--method", "spatial", "--keep", _num(self.keep)]
         if self.backend is not None:
-            render += ["--backend", self.backend]
+            spatial += ["--backend", self.backend]
             if self.device is not None:
-                render += ["--device", str(self.device)]
-        exact = ["gpulf", "filter", source, output, *pb, "--method", "frequency", *view]
-        lines = {"render": shlex.join(render), "filter": shlex.join(exact)}
-        lines["current"] = lines["render" if self.method == "spatial" else "filter"]
+                spatial += ["--device", str(self.device)]
+        exact = [*head, "--method", "fft"]
+        whole = ["gpulf", "filter", source, output, *pb, "--method", "frequency", *view]
+        lines = {"spatial": shlex.join(spatial), "exact": shlex.join(exact), "filter": shlex.join(whole)}
+        lines["current"] = lines[self.method]
         return lines
