@@ -248,10 +248,7 @@ class OpenCLBackend(KernelBackend):
             if return_weight:
                 hw = np.empty((z * cfg.vb, nv, nu), dtype=np.float32)
                 cl.enqueue_copy(self.queue, hw, wout)
-            if len(slots) != len(host) or np.any(slots != np.arange(len(slots))):
-                host = host[slots]
-                hw = None if hw is None else hw[slots]
-            yield host, hw
+            yield tiles.in_view_order(host, hw, slots)
 
     def shift_sums(self, job: ShiftJob) -> tuple[np.ndarray, np.ndarray]:
         nt, ns, nv, nu, nc = job.x.shape

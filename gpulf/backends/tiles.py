@@ -366,6 +366,14 @@ def plan(offsets: np.ndarray, weights: np.ndarray, chunks, grid: tuple[int, int]
     return TiledPlan(packed, config, host_weight, np.ascontiguousarray(flat, dtype=np.float32), tuple(out))
 
 
+def in_view_order(out: np.ndarray, wout: np.ndarray | None, slots: np.ndarray):
+    """A chunk's finished pixels ``(Z vb, ...)`` in the order of its views (``slots`` of
+    :attr:`TiledPlan.chunks`): work-group rows of ``vb`` views may hold views of no chunk."""
+    if len(slots) == len(out) and np.all(slots == np.arange(len(slots))):
+        return out, wout
+    return out[slots], None if wout is None else wout[slots]
+
+
 def check_fits(config: TileConfig, planes: int, local_limit: int) -> None:
     """Refuse a layout whose staging buffer exceeds the device's local memory."""
     need = config.local_bytes(planes)

@@ -495,10 +495,7 @@ class WarpBackend(KernelBackend):
             ], block_dim=cfg.threads)
             host = out.numpy()
             hw = wout.numpy() if return_weight else None
-            if len(slots) != len(host) or np.any(slots != np.arange(len(slots))):
-                host = host[slots]
-                hw = None if hw is None else hw[slots]
-            yield host, hw
+            yield tiles.in_view_order(host, hw, slots)
 
     def shift_sums(self, job: ShiftJob) -> tuple[np.ndarray, np.ndarray]:
         nt, ns, nv, nu, nc = job.x.shape
