@@ -83,8 +83,12 @@ def test_config_checks():
         tiles.TileConfig(tu=81)
     with pytest.raises(ParameterError, match="at least 3"):
         tiles.TileConfig(hu=2)
+    big = tiles.TileConfig(tu=400, tv=64, hu=64, hv=64)
+    small = tiles.fitting(big, lambda c: c.local_bytes(4) <= 48 * 1024)
+    assert small.local_bytes(4) <= 48 * 1024 and small.tu == 400 and small.hv == small.hu == 3
+    assert tiles.fitting(tiles.TileConfig(), lambda c: True) == tiles.TileConfig()
     with pytest.raises(ParameterError, match="local memory"):
-        tiles.check_fits(tiles.TileConfig(tu=400, tv=64, hu=64, hv=64), 4, 48 * 1024)
+        tiles.fitting(big, lambda c: False)
     with pytest.raises(ParameterError, match="vb = 1"):
         tiles.plan(np.zeros((1, 4), int), np.ones(1, np.float32), [(0, 1)], (1, 1), tiles.TileConfig(vb=2), True)
 

@@ -272,6 +272,11 @@ class KernelBackend(Backend):
     def tiled_limits(self) -> tuple[int, int]:
         """``(local memory bytes, most work-items)`` of one work-group on the device."""
 
+    def tiled_bytes(self, cfg: tiles.TileConfig, nc: int, weighted: bool, host_weight: bool) -> int:
+        """Local memory one work-group of the tiled kernel stages: ``nc`` channel planes and
+        a weight plane unless the weight comes from prefix tables (``kernels/tiled.cl``)."""
+        return cfg.local_bytes(nc + (0 if host_weight and not weighted else 1))
+
     @abstractmethod
     def gather_tiled(self, job: GatherJob, plan: tiles.TiledPlan, *, clamp: bool, min_weight: float,
                      return_weight: bool, half: bool) -> Iterator[tuple[np.ndarray, np.ndarray | None]]:
@@ -567,14 +572,19 @@ def uses_tiled(backend: Backend, job: GatherJob) -> bool:
 
 def tiled_plan(backend: KernelBackend, job: GatherJob) -> tiles.TiledPlan:
     """The tiled layout of a gather job: the backend's tile, one view per work-group for a
-    slice, prefix-table weights when there is no weight map and one view per work-group."""
+    slice, prefix-table weights when there is no weight map and one view per work-group.
+
+    A layout whose staging buffer does not fit the device's local memory for this job (a
+    weight map stages one more plane) is shrunk, halo first, then tile rows
+    (:func:`gpulf.backends.tiles.fitting`); the layout in use is the plan's ``config``.
+    """
     nt, ns, nv, nu, nc = job.shape
     cfg = backend.tile
     if job.chunks[-1][1] - job.chunks[0][0] == 1 and cfg.vb != 1:
         cfg = cfg.with_(vb=1)
     host_weight = job.w is None and cfg.vb == 1
     local, threads = backend.tiled_limits()
-    tiles.check_fits(cfg, nc + (0 if host_weight else 1), local)
+    cfg = tiles.fitting(cfg, lambda c: backend.tiled_bytes(c, nc, job.w is not None, host_weight) <= local)
     if cfg.threads > threads:
         raise ParameterError(f"tile layout {cfg} needs {cfg.threads} work-items per work-group; "
                              f"{backend.label} allows {threads}")

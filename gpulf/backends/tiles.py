@@ -47,7 +47,7 @@ from ..errors import ParameterError
 from .bound import accumulation_c as block_c
 
 __all__ = ["TileConfig", "TilePack", "TiledPlan", "pack", "plan", "border_table", "border_weight", "accumulation_c",
-           "row_pitch", "QUAD"]
+           "row_pitch", "fitting", "in_view_order", "QUAD"]
 
 #: Taps per quad: adjacent columns applied from one register window.
 QUAD = 4
@@ -374,14 +374,21 @@ def in_view_order(out: np.ndarray, wout: np.ndarray | None, slots: np.ndarray):
     return out[slots], None if wout is None else wout[slots]
 
 
-def check_fits(config: TileConfig, planes: int, local_limit: int) -> None:
-    """Refuse a layout whose staging buffer exceeds the device's local memory."""
-    need = config.local_bytes(planes)
-    if need > local_limit:
-        raise ParameterError(
-            f"tile layout {config} needs {need} bytes of local memory per work-group for {planes} "
-            f"planes; the device has {local_limit}: use a smaller tile or halo"
-        )
+def fitting(config: TileConfig, fits) -> TileConfig:
+    """``config``, or the first smaller layout for which ``fits(layout)`` holds: the halo
+    shrinks first (4 rows, then 4 columns at a time, down to 3 each), then the tile's rows
+    (down to ``r``). Raises :class:`~gpulf.errors.ParameterError` when none fits."""
+    cfg = config
+    while not fits(cfg):
+        if cfg.hv > 3:
+            cfg = cfg.with_(hv=max(3, cfg.hv - 4))
+        elif cfg.hu > 3:
+            cfg = cfg.with_(hu=max(3, cfg.hu - 4))
+        elif cfg.tv > cfg.r:
+            cfg = cfg.with_(tv=max(cfg.r, cfg.tv - cfg.r * max(1, cfg.tv // cfg.r // 2)))
+        else:
+            raise ParameterError(f"no tile layout from {config} fits the device's local memory: use a smaller tile")
+    return cfg
 
 
 def launch_grid(nv: int, nu: int, config: TileConfig) -> tuple[int, int]:

@@ -448,6 +448,12 @@ class WarpBackend(KernelBackend):
     def tiled_limits(self) -> tuple[int, int]:
         return self.tiled_local_bytes, 1024
 
+    def tiled_bytes(self, cfg: tiles.TileConfig, nc: int, weighted: bool, host_weight: bool) -> int:
+        # the Warp kernel stages interleaved channels at its own pitch, and the weight map
+        # (if any) as a second tile; an indicator is computed, not staged
+        ws = tiles.row_pitch(cfg.tu + cfg.hu, cfg.tu // cfg.q, cfg.q * nc, cfg.r * nc)
+        return 4 * cfg.rows * ws * (nc + (1 if weighted else 0))
+
     def _padded(self, res: _Resident, need: int) -> tuple[Any, Any]:
         """The resident light field (and weight) with a zero margin of at least ``need``
         rows and columns above and left of each view, made once on the device; the plain
