@@ -31,7 +31,7 @@ from collections.abc import Sequence
 from ..errors import GpulfError
 
 #: Subcommand modules, in the order ``gpulf --help`` lists them.
-COMMANDS = ("demo", "filter", "render", "view", "simulate", "plan", "batch", "info")
+COMMANDS = ("demo", "filter", "render", "view", "export", "simulate", "plan", "batch", "info")
 
 
 #: A negative number as an option value, also in scientific notation: argparse's own pattern
