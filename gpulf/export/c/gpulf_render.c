@@ -351,6 +351,41 @@ static void kahan_row(float *s, float *c, const float *p, size_t n)
 }
 #endif
 
+/* a[j] += w[0] x[0][j] + ... + w[n-1] x[n-1][j] for j < len, n <= TAPS_PER_PASS, each term
+ * added in turn: the roundings of n separate passes, with one load and store of a[j]. */
+#define TAPS_PER_PASS 4
+#define ADD_TERMS(a, x, w, n, len)                                                                        \
+    do {                                                                                                  \
+        size_t j_;                                                                                        \
+        switch (n) {                                                                                      \
+        case 4:                                                                                           \
+            for (j_ = 0; j_ < (len); ++j_)                                                                \
+                a[j_] = a[j_] + w[0] * x[0][j_] + w[1] * x[1][j_] + w[2] * x[2][j_] + w[3] * x[3][j_];    \
+            break;                                                                                        \
+        case 3:                                                                                           \
+            for (j_ = 0; j_ < (len); ++j_)                                                                \
+                a[j_] = a[j_] + w[0] * x[0][j_] + w[1] * x[1][j_] + w[2] * x[2][j_];                      \
+            break;                                                                                        \
+        case 2:                                                                                           \
+            for (j_ = 0; j_ < (len); ++j_)                                                                \
+                a[j_] = a[j_] + w[0] * x[0][j_] + w[1] * x[1][j_];                                        \
+            break;                                                                                        \
+        default:                                                                                          \
+            for (j_ = 0; j_ < (len); ++j_)                                                                \
+                a[j_] = a[j_] + w[0] * x[0][j_];                                                          \
+        }                                                                                                 \
+    } while (0)
+
+static void add_samples(acc_t *restrict a, const sample_t *const *x, const acc_t *w, int n, size_t len)
+{
+    ADD_TERMS(a, x, w, n, len);
+}
+
+static void add_valid(acc_t *restrict a, const valid_t *const *x, const acc_t *w, int n, size_t len)
+{
+    ADD_TERMS(a, x, w, n, len);
+}
+
 int gpulf_render_view(const gpulf_shape *sh, gpulf_dtype dtype, int t0, int s0, int clamp,
                       gpulf_read_fn read, void *read_ctx, gpulf_write_fn write, void *write_ctx,
                       void *work, size_t work_bytes)
@@ -361,9 +396,9 @@ int gpulf_render_view(const gpulf_shape *sh, gpulf_dtype dtype, int t0, int s0, 
     sample_t *ring_x;
     valid_t *ring_w;
     acc_t *sum;
-    int rc, v, g, r, i, bits;
+    int rc, v, g, r, i, n, end, bits;
     int nu, nc;
-    size_t nx, j;
+    size_t nx;
 
     rc = check(sh, dtype, t0, s0);
     if (rc != GPULF_OK)
@@ -427,39 +462,49 @@ int gpulf_render_view(const gpulf_shape *sh, gpulf_dtype dtype, int t0, int s0, 
                 slot = ring->first + (size_t)(row % ring->rows);
                 xr = ring_x + slot * L.len * (size_t)nc;
                 wr = ring_w + slot * L.len;
-                for (i = GPULF_ROWS[r].tap_first; i < GPULF_ROWS[r].tap_first + GPULF_ROWS[r].tap_count; ++i) {
-                    const sample_t *xs = xr + (size_t)(L.pad + GPULF_DU[i]) * (size_t)nc;
-                    const valid_t *ws = wr + L.pad + GPULF_DU[i];
+                end = GPULF_ROWS[r].tap_first + GPULF_ROWS[r].tap_count;
+                for (i = GPULF_ROWS[r].tap_first; i < end; i += n) {
+                    const sample_t *xs[TAPS_PER_PASS];
+                    const valid_t *ws[TAPS_PER_PASS];
+                    acc_t w[TAPS_PER_PASS];
+                    int k;
+                    n = end - i < TAPS_PER_PASS ? end - i : TAPS_PER_PASS;
+#if GPULF_PRECISION != GPULF_P_INT16
+                    if (GPULF_BLOCK == 1)
+                        n = 1;
+                    else if (n > GPULF_BLOCK - in_block)
+                        n = GPULF_BLOCK - in_block; /* a pass never crosses a block's end */
+#endif
+                    for (k = 0; k < TAPS_PER_PASS; ++k) {
+                        const int q = i + (k < n ? k : 0);
+                        xs[k] = xr + (size_t)(L.pad + GPULF_DU[q]) * (size_t)nc;
+                        ws[k] = wr + L.pad + GPULF_DU[q];
+                        w[k] = STORED_WEIGHT(q);
+                    }
 #if GPULF_PRECISION == GPULF_P_INT16
-                    const int32_t w = STORED_WEIGHT(i);
-                    int32_t *a = sum, *b = sum + nx;
-                    for (j = 0; j < nx; ++j)
-                        a[j] += w * (int32_t)xs[j];
-                    for (j = 0; j < (size_t)nu; ++j)
-                        b[j] += w * (int32_t)ws[j];
+                    add_samples(sum, xs, w, n, nx);
+                    add_valid(sum + nx, ws, w, n, (size_t)nu);
 #else
-                    const float w = STORED_WEIGHT(i);
-                    float *a = part, *b = part + nx;
                     if (GPULF_BLOCK > 1) {
-                        for (j = 0; j < nx; ++j)
-                            a[j] += w * xs[j];
-                        for (j = 0; j < (size_t)nu; ++j)
-                            b[j] += w * ws[j];
-                        if (++in_block == GPULF_BLOCK) {
+                        add_samples(part, xs, w, n, nx);
+                        add_valid(part + nx, ws, w, n, (size_t)nu);
+                        in_block += n;
+                        if (in_block == GPULF_BLOCK) {
                             kahan_row(sum, comp, part, nx + (size_t)nu);
                             memset(part, 0, (nx + (size_t)nu) * sizeof(float));
                             in_block = 0;
                         }
                     } else {
-                        float *ca = comp, *cb = comp + nx;
+                        float *a = sum, *b = sum + nx, *ca = comp, *cb = comp + nx;
+                        size_t j;
                         for (j = 0; j < nx; ++j) {
-                            const float y = w * xs[j] - ca[j];
+                            const float y = w[0] * xs[0][j] - ca[j];
                             const float t = a[j] + y;
                             ca[j] = (t - a[j]) - y;
                             a[j] = t;
                         }
                         for (j = 0; j < (size_t)nu; ++j) {
-                            const float y = w * ws[j] - cb[j];
+                            const float y = w[0] * ws[0][j] - cb[j];
                             const float t = b[j] + y;
                             cb[j] = (t - b[j]) - y;
                             b[j] = t;
