@@ -30,7 +30,7 @@ from .lightfield import LightField
 __version__ = "0.1.0"
 
 _SUBMODULES = {
-    "backends", "batch", "design", "figures", "fir", "fftengine", "geometry", "hybrid", "io",
+    "backends", "batch", "design", "export", "figures", "fir", "fftengine", "geometry", "hybrid", "io",
     "metrics", "noise", "planner", "reference", "simulate", "tune", "backscatter", "view",
 }
 #: Functions re-exported from submodules, loaded on first use.

@@ -554,3 +554,43 @@ def test_cli_usage_errors(tmp_path, args, words):
     assert p.returncode in (1, 2) and words in p.stderr, p.stderr
     assert len(p.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "x").exists()
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_cli_fuzzed_arguments_exit_cleanly(tmp_path, data):
+    """Plausible and bad option values: exit 0, 1 or 2 with at most one error line, never a
+    traceback, and a folder only on success."""
+    import contextlib
+    import io as _io
+
+    from gpulf import io
+    from gpulf.cli import main
+
+    sample = tmp_path / "lf.npz"
+    if not sample.exists():
+        io.write(sample, np.random.default_rng(1).random((3, 3, 6, 6, 1)).astype(np.float32))
+        (tmp_path / "bad.npz").write_bytes(b"PK\x03\x04 not really")
+    options = {
+        "--hyperfan": [["0", "1"], ["1", "0"], ["0", "nan"]], "--plane": [["0.5"], ["1e13"]], "--gaussian": [[]],
+        "--bw": [["0.1"], ["0"], ["-1"]], "--views": [["1", "1"], ["3", "3"], ["0", "2"], ["2", "-1"]],
+        "--keep": [["0.05"], ["40"], ["1"], ["0"], ["2.5"]], "--precision": [["float32"], ["float16"], ["int16"], ["x"]],
+        "--auto": [[]], "--sample": [[str(sample)], [str(tmp_path / "bad.npz")], [str(tmp_path / "none.npz")]],
+        "--taps": [[str(tmp_path / "bad.npz")], [str(tmp_path / "none.npz")]],
+    }
+    names = data.draw(st.lists(st.sampled_from(sorted(options)), max_size=4, unique=True))
+    out = tmp_path / f"out{data.draw(st.integers(0, 10**6))}"
+    argv = ["export", str(out)]
+    for name in names:
+        argv += [name, *data.draw(st.sampled_from(options[name]))]
+    err = _io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(_io.StringIO()):
+        try:
+            code = main(argv)
+        except SystemExit as exc:
+            code = exc.code
+    text = err.getvalue()
+    assert code in (0, 1, 2), (argv, code, text)
+    assert "internal error" not in text and "Traceback" not in text, (argv, text)
+    assert len([ln for ln in text.splitlines() if "error" in ln]) <= 1, (argv, text)
+    assert out.is_dir() == (code == 0), (argv, code, text)
