@@ -108,6 +108,8 @@ int main(int argc, char **argv)
         printf("{\"precision\": \"%s\", \"taps\": %d, \"kernel\": \"convolve_views\"}\n", gpulf_precision(), gpulf_ntaps());
         return 0;
     }
+    if (gpulf_workspace_bytes(sh, opt.dtype, opt.t0, opt.s0) == 0) /* the kernels' 32-bit coordinates, as gpulf */
+        gpulf_fail(&opt, 2, "the light field is too large for 32-bit coordinates (2 Nv + 2^16 and Nu (NC + 1) < 2^31)");
     t_start = gpulf_now();
 
     /* the taps that can land in bounds from this view, and the views they reach */
@@ -139,6 +141,8 @@ int main(int argc, char **argv)
     /* read those views as float32, non-finite samples 0 with weight 0 (gpulf.reference.prepare) */
     per_view = (size_t)sh->nv * (size_t)sh->nu;
     nx = per_view * (size_t)sh->nc;
+    if (nx > (size_t)-1 / sizeof(float) / (size_t)(nt * ns))
+        gpulf_fail(&opt, 1, "the %d x %d views the taps reach exceed the address space", nt, ns);
     x = (float *)malloc(sizeof(float) * nx * (size_t)nt * (size_t)ns);
     wmap = (float *)malloc(sizeof(float) * per_view * (size_t)nt * (size_t)ns);
     rawrow = (unsigned char *)malloc((size_t)sh->nu * (size_t)sh->nc * (size_t)opt.dtype);

@@ -5,6 +5,7 @@
 #include "gpulf_io.h"
 
 #include <errno.h>
+#include <limits.h>
 #include <stdarg.h>
 #include <stdlib.h>
 #include <string.h>
@@ -148,8 +149,12 @@ void gpulf_raw_open(gpulf_raw *raw, const gpulf_options *opt)
     const gpulf_shape *sh = &opt->shape;
     long long want, size;
     raw->shape = *sh;
-    raw->row_bytes = (size_t)sh->nu * (size_t)sh->nc * (size_t)opt->dtype;
-    want = (long long)sh->nt * sh->ns * sh->nv * (long long)raw->row_bytes;
+    raw->row_bytes = (size_t)sh->nu * (size_t)sh->nc * (size_t)opt->dtype; /* < 2^31: checked by the renderer */
+    want = (long long)raw->row_bytes;
+    if (want > LLONG_MAX / sh->nv || want * sh->nv > LLONG_MAX / sh->ns || want * sh->nv * sh->ns > LLONG_MAX / sh->nt)
+        gpulf_fail(opt, 2, "--shape %d %d %d %d %d describes more bytes than a file can hold", sh->nt, sh->ns, sh->nv,
+                   sh->nu, sh->nc);
+    want = want * sh->nv * sh->ns * sh->nt;
     raw->f = fopen(opt->input, "rb");
     if (!raw->f)
         gpulf_fail(opt, 1, "cannot open %s: %s", opt->input, strerror(errno));

@@ -208,7 +208,8 @@ static int check(const gpulf_shape *sh, gpulf_dtype dtype, int t0, int s0)
     if (t0 < 0 || t0 >= sh->nt || s0 < 0 || s0 >= sh->ns)
         return GPULF_EINVAL;
     /* coordinates v + dv, u + du and row lengths stay in int (the offsets are int16) */
-    if (sh->nv > INT_MAX - 65536 || sh->nu > (INT_MAX - 2 * 65536) / (sh->nc + 1))
+    if (sh->nv > INT_MAX - 65536 || sh->nc > INT_MAX / 4 ||
+        (size_t)sh->nu + 2 * 65536 > (size_t)INT_MAX / ((size_t)sh->nc + 1))
         return GPULF_ERANGE;
     return GPULF_OK;
 }

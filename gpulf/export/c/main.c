@@ -31,7 +31,7 @@ int main(int argc, char **argv)
     gpulf_parse(&opt, argc, argv, 0);
     bytes = gpulf_workspace_bytes(&opt.shape, opt.dtype, opt.t0, opt.s0);
     if (bytes == 0)
-        gpulf_fail(&opt, 2, "the light field is too large for the renderer (%s)", gpulf_strerror(GPULF_ERANGE));
+        gpulf_fail(&opt, 2, "%s", gpulf_strerror(GPULF_ERANGE));
     if (opt.info) {
         printf("{\"precision\": \"%s\", \"taps\": %d, \"dtype\": \"%s\", \"sample_bits\": %d, "
                "\"min_weight\": %.9g, \"workspace_bytes\": %lu}\n",
