@@ -32,7 +32,6 @@ from gpulf.backends import kernel_dir
 from gpulf.errors import BackendError, InputFileNotFoundError, ParameterError, ParameterTypeError
 from gpulf.export import PRECISIONS, error_bound, export, quantise, toolchain, workspace_bytes
 from gpulf.export.layout import layout
-from gpulf.io.pfm import read_pfm
 
 REQUIRED = {n.strip() for n in os.environ.get("GPULF_REQUIRE_TOOLS", "").split(",") if n.strip()}
 TOOLS = ("gcc", "aarch64", "qemu", "opencl-host")

@@ -16,8 +16,11 @@ import numpy as np
 
 from .. import __version__, _checks
 from ..backends import kernel_dir
-from ..errors import ParameterError, ParameterTypeError
-from ..fir import Taps
+from ..backends.base import accumulation_c
+from ..design import Passband
+from ..errors import InputFileNotFoundError, ParameterError, ParameterTypeError
+from ..fir import Taps, kernel_support
+from ..planner import taps_for
 from .header import cl_tuning_header, taps_header
 from .layout import SAMPLE_BYTES, layout, workspace_bytes
 from .precision import BLOCK, PRECISIONS, StoredTaps, quantise
@@ -58,9 +61,6 @@ def _taps(filter: Any, views, keep) -> Taps:
     if isinstance(filter, Taps):
         taps = filter
     elif callable(filter):
-        from ..fir import kernel_support
-        from ..planner import taps_for
-
         if views is None:
             raise ParameterError("views=(Nt, Ns) is required to design taps from a passband")
         nt, ns = _checks.shape("views", views, 2)
@@ -80,8 +80,6 @@ def _taps(filter: Any, views, keep) -> Taps:
 def _describe(filter: Any, taps: Taps, stored: StoredTaps, views) -> list[str]:
     what = filter.describe() if hasattr(filter, "describe") else taps.meta.get("passband")
     if isinstance(what, dict):
-        from ..design import Passband
-
         what = Passband.from_dict(what).describe()
     what = what or "taps given"
     of = taps.meta.get("of")
@@ -123,8 +121,6 @@ _MEMORY = {
 
 
 def _readme(stored: StoredTaps, lay, description: list[str], min_weight: float, views) -> str:
-    from ..backends.base import accumulation_c
-
     kind = "int16" if stored.precision == "int16" else "float"
     bits = stored.sample_bits_max
     precision_text = _PRECISION_TEXT[stored.precision].format(
@@ -161,8 +157,6 @@ def _atomic_folder(path: Path):
     export is removed after the new one is in place), on any failure it is removed."""
     parent = path.parent if str(path.parent) else Path(".")
     if not parent.is_dir():
-        from ..errors import InputFileNotFoundError
-
         raise InputFileNotFoundError(f"output folder's parent does not exist: {parent}")
     if path.exists():
         if not path.is_dir():
