@@ -27,7 +27,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import gpulf
-from gpulf import design, fir, reference
+from gpulf import backends, design, fir, reference
 from gpulf.backends import kernel_dir
 from gpulf.errors import BackendError, InputFileNotFoundError, ParameterError, ParameterTypeError
 from gpulf.export import PRECISIONS, error_bound, export, quantise, toolchain, workspace_bytes
@@ -40,6 +40,7 @@ VIEWS = (3, 3)
 NTAPS = 1500
 
 
+@functools.lru_cache(maxsize=None)
 def _missing(name: str) -> str | None:
     """Why the tool ``name`` is not usable here, or None."""
     if name == "gcc":
@@ -449,7 +450,8 @@ def test_opencl_host_runs_the_shipped_kernel_on_pocl(exports, tmp_path, precisio
     lf = light_field(dtype)  # float32: NaN samples, so the kernel runs with HAS_WEIGHT=1
     for view in ((1, 1), (2, 0)):
         img, err = toolchain.render(binary, lf, view, env=env, args=["--time"])
-        assert "pthread" in json.loads(err.strip().splitlines()[-1])["device"]  # PoCL's CPU device
+        device = json.loads(err.strip().splitlines()[-1])["device"]
+        assert any(b == "opencl" and d.startswith(device) for b, d in backends.available())  # gpulf's PoCL device
         ref = gpulf.render_slice(lf, e.stored.taps(), view)
         assert np.abs(img - ref).max() <= 1e-5
 
