@@ -8,8 +8,9 @@ and built with gcc (``-std=c99 -O3``, and ``-O3 -march=native``). For the centre
 - accuracy: PSNR and max error against the EXACT filter (float64, all taps:
   ``reference.filter_fft(linear=True, precision="double")``), and against the same kept taps
   summed in float64 (the precision's own cost), both clamped to [0, 1];
-- time: single-thread time per view (median of ``--reps`` in-process renders, ``gpulf_render
-  --repeat``: reading the rows from the page cache included), against gpulf's OpenCL kernel
+- time: single-thread time per view (median and min of ``--reps`` in-process renders after a
+  warm-up, ``gpulf_render --repeat``: reading the rows from the page cache included; on a
+  shared machine the min is the steadier figure), against gpulf's OpenCL kernel
   on the same CPU (``Renderer.render_slice``, PoCL limited to one thread by
   ``POCL_MAX_PTHREAD_COUNT=1``: the baseline of every ratio; and on all cores), and the
   exported OpenCL host ``gpulf_cl`` (``convolve_views``) on the one-thread PoCL, all in this run;
@@ -146,12 +147,16 @@ def run(args) -> None:
             log(f"{frac:.0%}: {len(taps)} taps; gpulf OpenCL 1 thread {base['median_s']:.3f} s, "
                 f"all cores {allc['median_s']:.3f} s")
             common = {"fraction": frac, "taps_kept": len(taps), "baseline_s": base["median_s"]}
+            kernel_scores = {**scores(gpulf.render_slice(lf, taps, ct, backend="opencl"), exact, "exact"),
+                             **scores(gpulf.render_slice(lf, taps, ct, backend="opencl"), same, "same_taps")}
             rows.append({**common, "renderer": "gpulf OpenCL (render_slice), 1 thread", "precision": "float32",
-                         "flags": "PoCL", "time_s": base["median_s"], "ratio_vs_baseline": 1.0,
+                         "flags": "PoCL", "time_s": base["median_s"], "min_s": base["min_s"], "ratio_vs_baseline": 1.0,
+                         "ratio_min": 1.0, **kernel_scores,
                          "load_1min": os.getloadavg()[0]})
             rows.append({**common, "renderer": f"gpulf OpenCL (render_slice), {os.cpu_count()} threads",
                          "precision": "float32", "flags": "PoCL", "time_s": allc["median_s"],
-                         "ratio_vs_baseline": base["median_s"] / allc["median_s"], "load_1min": os.getloadavg()[0]})
+                         "min_s": allc["min_s"], "ratio_vs_baseline": base["median_s"] / allc["median_s"],
+                         "ratio_min": base["min_s"] / allc["min_s"], "load_1min": os.getloadavg()[0]})
             for p in PRECISIONS:
                 e = export(tmp / f"{p}-{frac}", taps, precision=p)
                 outputs = {}
@@ -165,6 +170,7 @@ def run(args) -> None:
                                  "taps_stored": len(e.stored), "weight_shift": e.stored.shift,
                                  "sample_bits": sample_bits(e.stored, "uint8") or None, "time_s": med,
                                  "min_s": min(t["render_s"][1:]), "ratio_vs_baseline": base["median_s"] / med,
+                                 "ratio_min": base["min_s"] / min(t["render_s"][1:]),
                                  "workspace_bytes": t["workspace_bytes"], "peak_rss_bytes": t["peak_rss_bytes"],
                                  **scores(img, exact, "exact"), **scores(img, same, "same_taps"),
                                  "load_1min": os.getloadavg()[0]})
@@ -180,10 +186,12 @@ def run(args) -> None:
                     binary = toolchain.build(e.path, cflags=FLAGS["O3"], target="gpulf_cl")
                     env = {**toolchain.pocl_env(tmp), "POCL_MAX_PTHREAD_COUNT": "1"}
                     img, err = toolchain.render(binary, lf, ct, env=env, args=["--time", "--repeat", str(args.reps + 1)])
-                    med = statistics.median(timing(err)["kernel_s"][1:])
+                    kernel_s = timing(err)["kernel_s"][1:]
+                    med = statistics.median(kernel_s)
                     rows.append({**common, "renderer": "gpulf_cl (exported OpenCL host, convolve_views), 1 thread",
-                                 "precision": "float32", "flags": "PoCL", "time_s": med,
-                                 "ratio_vs_baseline": base["median_s"] / med, **scores(img, exact, "exact"),
+                                 "precision": "float32", "flags": "PoCL", "time_s": med, "min_s": min(kernel_s),
+                                 "ratio_vs_baseline": base["median_s"] / med, "ratio_min": base["min_s"] / min(kernel_s),
+                                 **scores(img, exact, "exact"),
                                  **scores(img, same, "same_taps"), "load_1min": os.getloadavg()[0]})
                     log(f"  gpulf_cl 1 thread: {med:.3f} s, {rows[-1]['psnr_exact']:.1f} dB vs exact")
                 if arm:
@@ -220,11 +228,11 @@ def run(args) -> None:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     res.update(clock.summary(), sizes=size_rows, memory=mem_rows, arm_available=arm, opencl_host_available=cl_host)
-    fmt = {"time_s": ".3f", "ratio_vs_baseline": ".2f", "psnr_exact": ".1f", "psnr_same_taps": ".1f",
+    fmt = {"time_s": ".3f", "min_s": ".3f", "ratio_vs_baseline": ".2f", "ratio_min": ".2f", "psnr_exact": ".1f", "psnr_same_taps": ".1f",
            "maxerr_exact": ".2e", "maxerr_same_taps": ".2e", "max_diff_vs_x86": ".2g"}
     table = "\n\n".join([
-        markdown(rows, ["fraction", "taps_kept", "renderer", "precision", "flags", "sample_bits", "time_s",
-                        "ratio_vs_baseline", "psnr_exact", "psnr_same_taps", "maxerr_exact", "max_diff_vs_x86"], fmt),
+        markdown(rows, ["fraction", "taps_kept", "renderer", "precision", "flags", "sample_bits", "time_s", "min_s",
+                        "ratio_vs_baseline", "ratio_min", "psnr_exact", "psnr_same_taps", "maxerr_exact", "max_diff_vs_x86"], fmt),
         markdown(size_rows, ["fraction", "taps", "precision", "target", "object_text_data", "executable_stripped",
                              "linking"]),
         markdown(mem_rows, ["precision", "shape", "light_field_bytes", "workspace_bytes", "peak_rss_bytes", "time_s"],

@@ -411,7 +411,7 @@ int gpulf_render_view(const gpulf_shape *sh, gpulf_dtype dtype, int t0, int s0, 
         return rc;
     if (work_bytes < L.total)
         return GPULF_ENOSPACE;
-    rings = (ring_t *)(void *)(base + L.rings);
+    rings = (ring_t *)(void *)(base + L.rings); /* the rings' state lives in the checked workspace */
     plan(sh, dtype, t0, s0, &L, rings);
     ring_x = (sample_t *)(void *)(base + L.x);
     ring_w = (valid_t *)(void *)(base + L.w);
