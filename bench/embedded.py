@@ -147,8 +147,8 @@ def run(args) -> None:
             log(f"{frac:.0%}: {len(taps)} taps; gpulf OpenCL 1 thread {base['median_s']:.3f} s, "
                 f"all cores {allc['median_s']:.3f} s")
             common = {"fraction": frac, "taps_kept": len(taps), "baseline_s": base["median_s"]}
-            kernel_scores = {**scores(gpulf.render_slice(lf, taps, ct, backend="opencl"), exact, "exact"),
-                             **scores(gpulf.render_slice(lf, taps, ct, backend="opencl"), same, "same_taps")}
+            kernel_img = gpulf.render_slice(lf, taps, ct, backend="opencl")
+            kernel_scores = {**scores(kernel_img, exact, "exact"), **scores(kernel_img, same, "same_taps")}
             rows.append({**common, "renderer": "gpulf OpenCL (render_slice), 1 thread", "precision": "float32",
                          "flags": "PoCL", "time_s": base["median_s"], "min_s": base["min_s"], "ratio_vs_baseline": 1.0,
                          "ratio_min": 1.0, **kernel_scores,
