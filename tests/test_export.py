@@ -32,6 +32,7 @@ from gpulf.backends import kernel_dir
 from gpulf.errors import BackendError, InputFileNotFoundError, ParameterError, ParameterTypeError
 from gpulf.export import PRECISIONS, error_bound, export, quantise, toolchain, workspace_bytes
 from gpulf.export.layout import layout
+from gpulf.export.precision import BLOCK
 
 REQUIRED = {n.strip() for n in os.environ.get("GPULF_REQUIRE_TOOLS", "").split(",") if n.strip()}
 TOOLS = ("gcc", "aarch64", "qemu", "opencl-host")
@@ -413,7 +414,7 @@ def test_workspace_is_the_formula_and_does_not_grow_with_nv(exports, precision):
         for dtype in ("uint8", "float32"):
             shape = (3, 3, nv, 64, 3)
             got = _info(binary, shape, dtype)["workspace_bytes"]
-            assert got == workspace_bytes(lay, precision, shape, (1, 1), dtype, 16)
+            assert got == workspace_bytes(lay, precision, shape, (1, 1), dtype, BLOCK)
             sizes[nv, dtype] = got
     assert sizes[200, "uint8"] == sizes[5000, "uint8"] == sizes[int(spans.max()), "uint8"]
     # affine in the width, up to 16 bytes of alignment per part
