@@ -48,10 +48,9 @@ def add_parser(sub) -> None:
     g.add_argument("--precision", choices=("float32", "float16", "int16"), default="float32",
                    help="weights and arithmetic of the renderer; int16: fixed point with 32-bit sums, for "
                         "devices without an FPU (default float32)")
-    p.add_argument("--quiet", "-q", action="store_true", default=argparse.SUPPRESS, help="no summary line")
     # spec_from_args (shared with gpulf filter) reads the method options, which an export has no use for
     p.set_defaults(run=run, method="spatial", memory_limit=None, backend=None, device=None, engine=None,
-                   backscatter=None, backscatter_sigma=16.0, no_clamp=False)
+                   backscatter=None, backscatter_sigma=None, no_clamp=False)
 
 
 def _filter(args: argparse.Namespace):
@@ -93,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
 
     what, views = _filter(args)
     result = export(args.output, what, views=views, keep=args.keep, precision=args.precision)
-    if not getattr(args, "quiet", False):
+    if not args.quiet:
         s = result.stored
         extra = f", samples up to {s.sample_bits_max} bits" if s.precision == "int16" else ""
         print(f"gpulf export: {len(s)} taps at {s.precision} (weights x 2^{s.shift}{extra}) -> {result.path} "

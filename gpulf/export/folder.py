@@ -16,7 +16,7 @@ import numpy as np
 
 from .. import __version__, _checks
 from ..backends import kernel_dir
-from ..backends.base import accumulation_c
+from ..backends.bound import accumulation_c
 from ..design import Passband
 from ..errors import InputFileNotFoundError, ParameterError, ParameterTypeError
 from ..fir import Taps, kernel_support

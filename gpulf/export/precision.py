@@ -25,7 +25,7 @@ identity ``sum w_i W_i (x_i - y) = 0`` gives exactly
 so ``|Â/B̂ - y| <= [sum |δ_i| W_i |x_i - y| + e_x sum |ŵ_i| W_i] / |B̂|``, with
 ``|δ_i| <= 2**-(shift+1)`` (int16) or ``<= 2**-11 |w_i|`` plus half a subnormal step (float16)
 and ``|ε_i| <= e_x`` (:func:`sample_error`). To that add the arithmetic: for the float
-precisions gpulf's float32 accumulation bound (:func:`gpulf.backends.base.accumulation_bound`,
+precisions gpulf's float32 accumulation bound (:func:`gpulf.backends.bound.accumulation_bound`,
 ``c = BLOCK + 4.1``) over the stored weights; for int16 the sums are exact and the one
 rounding division adds ``2**-17``. Clamping to [0, 1] only shrinks the error.
 :func:`error_bound` evaluates it per output sample; ``tests/test_export.py`` checks the
@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import _checks, reference
-from ..backends import base
+from ..backends.bound import accumulation_bound, accumulation_c
 from ..errors import ParameterError
 from ..fir import Taps
 
@@ -272,5 +272,5 @@ def error_bound(lf, taps: Taps, stored: StoredTaps, view: tuple[int, int], dtype
             bound = bound + 2.0**-17
         else:
             y_hat = A_hat / B_hat[..., None]
-            bound = bound + base.accumulation_bound(s_a, s_w, B_hat, y_hat, base.accumulation_c(block))
+            bound = bound + accumulation_bound(s_a, s_w, B_hat, y_hat, accumulation_c(block))
     return y, np.where(denom > 0, bound, np.inf)
