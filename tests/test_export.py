@@ -581,7 +581,7 @@ def test_cli_fuzzed_arguments_exit_cleanly(tmp_path, data):
         "--taps": [[str(tmp_path / "bad.npz")], [str(tmp_path / "none.npz")]],
     }
     names = data.draw(st.lists(st.sampled_from(sorted(options)), max_size=4, unique=True))
-    out = tmp_path / f"out{data.draw(st.integers(0, 10**6))}"
+    out = Path(tempfile.mkdtemp(dir=tmp_path)) / "out"  # a fresh name per example
     argv = ["export", str(out)]
     for name in names:
         argv += [name, *data.draw(st.sampled_from(options[name]))]
