@@ -7,7 +7,7 @@ filter (float64 sums of the source taps, computed independently here). The OpenC
 against PoCL through the system ICD loader; the aarch64 build runs under qemu-aarch64.
 
 Tests that need a missing tool skip with the reason; CI sets
-``GPULF_REQUIRE_TOOLS=gcc,aarch64,qemu,opencl-host`` so that they fail instead.
+``GPULF_REQUIRE_TOOLS`` to include ``gcc,aarch64,qemu,opencl-host`` so that they fail instead.
 """
 
 from __future__ import annotations
@@ -34,8 +34,9 @@ from gpulf.export import PRECISIONS, error_bound, export, quantise, toolchain, w
 from gpulf.export.layout import layout
 from gpulf.export.precision import BLOCK
 
-REQUIRED = {n.strip() for n in os.environ.get("GPULF_REQUIRE_TOOLS", "").split(",") if n.strip()}
 TOOLS = ("gcc", "aarch64", "qemu", "opencl-host")
+#: The tools of this file that GPULF_REQUIRE_TOOLS names (it also names other files' tools, e.g. browser).
+REQUIRED = {n.strip() for n in os.environ.get("GPULF_REQUIRE_TOOLS", "").split(",")} & set(TOOLS)
 PASSBAND = design.passband("hyperfan", slope1=0, slope2=1, bw=0.1)
 VIEWS = (3, 3)
 NTAPS = 1500
@@ -79,10 +80,9 @@ def need(*names: str) -> None:
 
 @pytest.mark.parametrize("name", sorted(REQUIRED) or ["(none required)"])
 def test_required_tools_present(name):
-    """CI names every tool: an unknown or missing one fails here, not only in the tests using it."""
+    """A tool CI requires that is missing fails here, not only in the tests using it."""
     if not REQUIRED:
         return
-    assert name in TOOLS, f"GPULF_REQUIRE_TOOLS names unknown tool {name!r}; known: {TOOLS}"
     assert _missing(name) is None, _missing(name)
 
 
