@@ -80,9 +80,13 @@ __kernel __attribute__((reqd_work_group_size(NTH, 1, 1))) void convolve_tiled(
     const long view_px = (long)Nv * Nu;
 
     float s[VB][R][Q][NP], c[VB][R][Q][NP], p[VB][R][Q][NP];
+#pragma unroll
     for (int j = 0; j < VB; ++j)
+#pragma unroll
         for (int r = 0; r < R; ++r)
+#pragma unroll
             for (int q = 0; q < Q; ++q)
+#pragma unroll
                 for (int ch = 0; ch < NP; ++ch)
                     s[j][r][q][ch] = c[j][r][q][ch] = p[j][r][q][ch] = 0.0f;
     int in_block = 0;
@@ -124,18 +128,23 @@ __kernel __attribute__((reqd_work_group_size(NTH, 1, 1))) void convolve_tiled(
             tile[ch * PLANE + r * RP + col] = val;
         }
         barrier(CLK_LOCAL_MEM_FENCE);
+#pragma unroll
         for (int j = 0; j < VB; ++j) {
             const int q1 = starts[g * (VB + 1) + j + 1];
             for (int qi = starts[g * (VB + 1) + j]; qi < q1; ++qi) {
                 const int qo = quads[qi];
                 const float4 w = qw[qi];
                 const int at = ((ty * R + (qo >> 16)) * RP) + tx * Q + (qo & 0xffff);
+#pragma unroll
                 for (int r = 0; r < R; ++r)
+#pragma unroll
                     for (int ch = 0; ch < NP; ++ch) {
                         __local const float *row = tile + ch * PLANE + at + r * RP;
                         float win[WIN];
+#pragma unroll
                         for (int k = 0; k < WIN; ++k)
                             win[k] = row[k];
+#pragma unroll
                         for (int q = 0; q < Q; ++q) {
                             float a = p[j][r][q][ch];
                             a = fma(w.x, win[q], a);
@@ -147,9 +156,13 @@ __kernel __attribute__((reqd_work_group_size(NTH, 1, 1))) void convolve_tiled(
                     }
                 if (++in_block == QB) { /* uniform: every work-item counts the same quads */
                     in_block = 0;
+#pragma unroll
                     for (int jj = 0; jj < VB; ++jj)
+#pragma unroll
                         for (int r = 0; r < R; ++r)
+#pragma unroll
                             for (int q = 0; q < Q; ++q)
+#pragma unroll
                                 for (int ch = 0; ch < NP; ++ch) {
                                     kahan_add(&s[jj][r][q][ch], &c[jj][r][q][ch], p[jj][r][q][ch]);
                                     p[jj][r][q][ch] = 0.0f;
@@ -158,20 +171,22 @@ __kernel __attribute__((reqd_work_group_size(NTH, 1, 1))) void convolve_tiled(
             }
         }
     }
+#pragma unroll
     for (int j = 0; j < VB; ++j) {
+        /* no early exits: every loop over the work-item's pixels has a fixed trip count, so
+         * its sums stay in registers */
         const int sv = first.y + j;
-        if (sv >= Ns)
-            break;
         const long slot = (long)z * VB + j;
+#pragma unroll
         for (int r = 0; r < R; ++r) {
             const int v = v_t + ty * R + r;
-            if (v >= Nv)
-                break;
+#pragma unroll
             for (int q = 0; q < Q; ++q) {
                 const int u = u_t + tx * Q + q;
-                if (u >= Nu)
-                    break;
+                if (sv >= Ns || v >= Nv || u >= Nu)
+                    continue;
                 float a[NP];
+#pragma unroll
                 for (int ch = 0; ch < NP; ++ch) {
                     kahan_add(&s[j][r][q][ch], &c[j][r][q][ch], p[j][r][q][ch]);
                     a[ch] = s[j][r][q][ch];
@@ -190,6 +205,7 @@ __kernel __attribute__((reqd_work_group_size(NTH, 1, 1))) void convolve_tiled(
 #endif
                 const int valid = b > min_weight;
                 const long o = (slot * Nv + v) * Nu + u;
+#pragma unroll
                 for (int ch = 0; ch < NC; ++ch) {
                     float y = valid ? a[ch] / b : 0.0f;
 #if CLAMP

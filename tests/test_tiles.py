@@ -78,14 +78,14 @@ def test_row_pitch_spreads_a_warp_over_the_banks():
 
 def test_config_checks():
     with pytest.raises(ParameterError, match="must be odd"):
-        tiles.TileConfig(q=4, tu=80)
+        tiles.TileConfig(q=4, tu=80, r=1)
     with pytest.raises(ParameterError, match="not a multiple"):
-        tiles.TileConfig(tu=81)
+        tiles.TileConfig(tu=81, q=5)
     with pytest.raises(ParameterError, match="at least 3"):
-        tiles.TileConfig(hu=2)
-    big = tiles.TileConfig(tu=400, tv=64, hu=64, hv=64)
+        tiles.TileConfig(hu=2)  # quads need three columns of halo
+    big = tiles.TileConfig(tu=406, tv=64, hu=64, hv=64)
     small = tiles.fitting(big, lambda c: c.local_bytes(4) <= 48 * 1024)
-    assert small.local_bytes(4) <= 48 * 1024 and small.tu == 400 and small.hv == small.hu == 3
+    assert small.local_bytes(4) <= 48 * 1024 and small.tu == 406 and small.hv == small.hu == 3
     assert tiles.fitting(tiles.TileConfig(), lambda c: True) == tiles.TileConfig()
     with pytest.raises(ParameterError, match="local memory"):
         tiles.fitting(big, lambda c: False)

@@ -57,6 +57,12 @@ QUAD = 4
 class TileConfig:
     """Compile-time layout of the tiled kernels.
 
+    The default (56 x 16 pixels per work-group, 7 columns per work-item) is, among the
+    layouts ``bench/kernel_resources.py`` compiles for an H100 (sm_90), one that keeps every
+    sum in registers with the most multiply-adds per local load (28 per 10) and room for
+    five work-groups per SM (OpenCL: 101 registers; Warp: 178). It has not been timed on a
+    GPU yet: ``bench/gpu.py`` sweeps the layouts there.
+
     Attributes
     ----------
     tu, tv : int
@@ -72,10 +78,10 @@ class TileConfig:
         Output views per work-group (1 for a slice).
     """
 
-    tu: int = 80
+    tu: int = 56
     tv: int = 16
-    q: int = 5
-    r: int = 2
+    q: int = 7
+    r: int = 1
     hu: int = 16
     hv: int = 16
     qb: int = 8
