@@ -92,6 +92,7 @@ def test_cli_six_inputs_one_corrupt_on_two_workers(tmp_path):
     assert len({e["worker"] for e in ok}) == 2  # both worker processes took jobs
     for e in ok:
         assert Path(e["png"]).stat().st_size > 0 and e["spec"]["method"] == "frequency"
+        assert e["gpu"] is None  # the workers offer no GPU
         assert e["params"]["passband"] == e["spec"]["passband"] and e["params"]["method"] == "frequency"
         assert {"read_s", "tune_s", "filter_s", "write_s", "png_s", "total_s"} <= set(e["timings"])
         assert Path(e["output"]).name == batch.output_name(e["input"], e["spec"], e["read"]) + ".npz"
@@ -386,6 +387,11 @@ def test_blocks_on_the_cluster_from_npy_to_npy(client, lf5, tmp_path):
     np.testing.assert_allclose(batch.filter_blocks(io.read(src), PB, 10, client, support=K), want, atol=1e-5)
 
 
+def test_gpu_engine_blocks_without_gpu_workers_are_refused(client, lf5):
+    with pytest.raises(ResourceError, match="GPU=1"):
+        batch.filter_blocks(lf5[0], PB, 8, client, support=(3, 3, 5, 5), engine="cupy")
+
+
 def test_blocks_validation(lf5):
     x, w = lf5
     with pytest.raises(ParameterError, match="block"):
@@ -396,6 +402,8 @@ def test_blocks_validation(lf5):
         batch.filter_blocks(x, "hyperfan", 8)
     with pytest.raises(ParameterError, match="out"):
         batch.filter_blocks(x, PB, 8, support=(3, 3, 3, 3), out="x.npz")
+    with pytest.raises(ParameterError, match="engine"):
+        batch.filter_blocks(x, PB, 8, engine="fftw")
 
 
 def test_manifest_lines_survive_a_cut(tmp_path):

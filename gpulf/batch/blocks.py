@@ -9,10 +9,15 @@ of ``w * lf`` and of ``w`` with the kernel of support ``K`` as a single
 ``reference.filter_fft(lf, builder(K), weight, linear=True)`` to float round-off. Samples
 beyond the image are weight 0 in the normalised convolution, so the blocks at the image edge
 get no halo there (``boundary="none"``) and the convolution's own zero padding is exact.
+
+On a GPU engine (``engine="cupy"``, or ``gpus=N``: a cluster of one worker per GPU) every
+task asks for one unit of the workers' ``GPU`` resource, so each GPU filters one block at a
+time: one stream of blocks per GPU.
 """
 
 from __future__ import annotations
 
+import contextlib
 import mmap
 import os
 from collections.abc import Callable, Sequence
@@ -22,12 +27,14 @@ import numpy as np
 
 from .. import _checks, progress
 from ..errors import ParameterError, ParameterTypeError, missing_extra
-from ..fftengine import get_engine
+from ..fftengine import ENGINES, get_engine
 from ..fir import kernel_support
 from ..hybrid import _block_arg, _source, _weight_source
 from ..hybrid import filter as hybrid_filter
 from ..lightfield import LightField
 from ..reference import normalise
+from ._cluster import GPU, check_target, gpu_cluster, require_gpu_workers
+from ._gpus import GPU_ENGINES, GpuDevice, select_gpus
 
 __all__ = ["filter_blocks"]
 
@@ -90,13 +97,14 @@ def _as_float(x, dtype):
     return x.astype(dtype)
 
 
-def _convolve_block(tile: np.ndarray, builder, support: tuple[int, ...], precision: str) -> np.ndarray:
+def _convolve_block(tile: np.ndarray, builder, support: tuple[int, ...], precision: str, engine: str) -> np.ndarray:
     """Every channel of a tile, the weight's included, through the plain linear convolution."""
     # Dask runs one block per thread: more FFT threads per block would only oversubscribe.
     # Quiet: a worker's stderr may be the user's terminal.
+    eng = get_engine(engine, workers=1) if engine == "scipy" else get_engine(engine)
     with progress.quiet():
         return hybrid_filter(tile, builder, tile.shape[2:4], support=support, normalize=False, clamp=False,
-                             precision=precision, engine=get_engine("scipy", workers=1))
+                             precision=precision, engine=eng)
 
 
 def _normalise_block(acc: np.ndarray, clamp: bool, min_weight: float) -> np.ndarray:
@@ -104,10 +112,12 @@ def _normalise_block(acc: np.ndarray, clamp: bool, min_weight: float) -> np.ndar
     return np.concatenate([y, wy[..., None]], axis=-1)
 
 
-def _compute(dask, client, *objs):
+def _compute(dask, client, resources, *objs):
+    """Compute ``objs`` on ``client`` (every task asking for ``resources``), else on dask's
+    current scheduler, or with ``resources`` one task at a time in this process."""
     if client is not None:
-        return client.compute(list(objs), sync=True)
-    return dask.compute(*objs)
+        return client.compute(list(objs), sync=True, resources=resources)
+    return dask.compute(*objs, **({"scheduler": "sync"} if resources else {}))
 
 
 def _inputs(lf, weight):
@@ -134,6 +144,8 @@ def filter_blocks(
     precision: str = "single",
     out: str | os.PathLike | None = None,
     return_weight: bool = False,
+    engine: str | None = None,
+    gpus: int | str | Sequence[GpuDevice] | None = None,
 ):
     """Filter one light field block-parallel on Dask: (v, u) blocks with a halo, full (t, s).
 
@@ -156,7 +168,7 @@ def filter_blocks(
         block), which changes the work split, not the result.
     client : distributed.Client, optional
         Where the blocks run; default: dask's current scheduler (a distributed client made
-        default, else threads of this process).
+        default, else threads of this process), or with ``gpus`` a cluster of its own.
     weight : array_like or numpy.memmap (Nt, Ns, Nv, Nu), optional
         Per-sample weight in [0, 1] (default: a LightField's own, else 1); non-finite samples
         get weight 0.
@@ -170,6 +182,15 @@ def filter_blocks(
         it as a read-only memmap.
     return_weight : bool
         Also return the filtered weight (Nt, Ns, Nv, Nu), in RAM, 0 where invalid.
+    engine : {"scipy", "numpy", "cupy", "pyvkfft"}, optional
+        FFT engine of each block's hybrid filter (:func:`gpulf.fftengine.get_engine`); default
+        ``"cupy"`` with ``gpus``, else ``"scipy"``. On a GPU engine every task asks for one unit
+        of the workers' ``GPU`` resource (so one block at a time runs on each GPU; without a
+        client, one at a time in this process, on its GPU 0).
+    gpus : int, "all" or sequence of GpuDevice, optional
+        Run on a new local cluster of one worker per GPU (:func:`gpulf.batch.gpu_cluster`),
+        closed on return, each task asking for one GPU: one stream of blocks per GPU (not with
+        ``client``).
 
     Returns
     -------
@@ -193,10 +214,13 @@ def filter_blocks(
     bv, bu = _block_arg(block, src.shape[:4])
     if out is not None and not (isinstance(out, (str, os.PathLike)) and os.fspath(out).endswith(".npy")):
         raise ParameterError(f"out must be None or a path ending in .npy, got {out!r}")
-    if client is not None:
-        from ._cluster import check_target
-
-        check_target(client, None, None)
+    check_target(client, None, None, gpus)
+    devices = None if gpus is None else select_gpus(gpus)
+    engine = _checks.choice("engine", engine if engine is not None else ("cupy" if gpus is not None else "scipy"),
+                            ENGINES)
+    resources = {GPU: 1} if gpus is not None or engine in GPU_ENGINES else None
+    if client is not None and resources:
+        require_gpu_workers(client, f"filter_blocks with engine={engine!r}")
 
     chunks4 = (nt, ns, bv, bu)
     x = _as_float(_lazy(da, data, chunks4 + (() if was_4d else (nc,))), dtype)
@@ -213,20 +237,20 @@ def filter_blocks(
     depth = {0: 0, 1: 0, 2: min(K[2] // 2, nv - 1), 3: min(K[3] // 2, nu - 1), 4: 0}
     meta = np.empty((0,) * 5, dtype)
     acc = stacked.map_overlap(_convolve_block, depth=depth, boundary="none", trim=True, dtype=dtype, meta=meta,
-                              builder=builder, support=K, precision=precision)
+                              builder=builder, support=K, precision=precision, engine=engine)
     res = acc.map_blocks(_normalise_block, clamp, min_weight, dtype=dtype, meta=meta)
     y = res[..., 0] if was_4d else res[..., :nc]
     extra = (res[..., nc],) if return_weight else ()
 
     # quiet for the blocks on this process' threads (their progress state is process-wide)
-    with progress.quiet():
+    with progress.quiet(), (gpu_cluster(devices) if devices is not None else contextlib.nullcontext(client)) as client:
         if out is None:
-            result, *wres = _compute(dask, client, y, *extra)
+            result, *wres = _compute(dask, client, resources, y, *extra)
         else:
             from ..io import atomic_npy
 
             with atomic_npy(out, y.shape, dtype) as mm:
                 store = da.store(y, _MappedFile.of(mm), lock=False, compute=False)
-                _, *wres = _compute(dask, client, store, *extra)
+                _, *wres = _compute(dask, client, resources, store, *extra)
             result = np.load(Path(out), mmap_mode="r")
     return (result, wres[0]) if return_weight else result

@@ -2,32 +2,35 @@
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import hashlib
+import importlib.util
 import json
 import os
 import re
 import time
 import uuid
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from .. import _checks, progress
 from .._atomic import check_outputs
-from ..errors import InputFileNotFoundError, OutputError, ParameterError, ParameterTypeError, ResourceError
+from ..errors import InputFileNotFoundError, OutputError, ParameterError, ParameterTypeError, missing_extra
 from ..pipeline import FilterSpec, process
+from ..planner import limit_bytes
 from . import manifest as mf
-from ._cluster import GPU, check_target, connect, import_distributed, resource_total
+from ._cluster import GPU, check_target, connect, gpu_cluster, import_distributed, require_gpu_workers
+from ._gpus import GPU_ENGINES, GpuDevice, check_pinned_device, pinned_gpu, select_gpus
 
-__all__ = ["run", "BatchResult", "needs_gpu", "output_name", "result_options", "input_stamp", "GPU_ENGINES",
-           "RESOURCE_KEYS"]
+__all__ = ["run", "BatchResult", "needs_gpu", "output_name", "result_options", "input_stamp", "RESOURCE_KEYS"]
 
-#: FFT engines that compute on a GPU (:mod:`gpulf.fftengine`).
-GPU_ENGINES = ("cupy", "pyvkfft")
 #: Methods that may run the spatial kernels, where ``backend``/``device`` apply.
 _SPATIAL_METHODS = ("spatial", "auto")
+#: Methods that run an FFT engine, where ``engine`` applies.
+_FFT_METHODS = ("frequency", "hybrid", "auto")
 _HASH_CHARS = 10
 #: Filter-spec keys that choose only where and how fast the filter runs, not its result
 #: (every linear method computes the same filter to float32 round-off): they do not enter
@@ -191,17 +194,21 @@ def _done(job: _Job, entry: dict | None, options: dict) -> bool:
 # --------------------------------------------------------------------------------------
 # one job (on a worker)
 # --------------------------------------------------------------------------------------
-def _worker_address() -> str | None:
+def _where() -> tuple[str | None, dict | None]:
+    """The address of the worker running this job and, on a worker that offers a ``GPU``
+    resource, the GPU its process is pinned to (:func:`gpulf.batch.pinned_gpu`)."""
     try:
         from distributed import get_worker
 
-        return get_worker().address
+        w = get_worker()
     except (ImportError, ValueError):
-        return None
+        return None, None
+    return w.address, (pinned_gpu() if w.state.total_resources.get(GPU) else None)
 
 
 def _entry(job: _Job, spec: FilterSpec, read_opts: dict, *, worker: str | None, seconds: float | None,
-           record: dict | None = None, png_s: float | None = None, error: BaseException | None = None) -> dict:
+           gpu: dict | None = None, record: dict | None = None, png_s: float | None = None,
+           error: BaseException | None = None) -> dict:
     """A manifest entry (:data:`gpulf.batch.manifest.REQUIRED` keys, ``read`` and
     ``input_stamp``) for a finished job."""
     timings: dict[str, float | None] = {"total_s": seconds}  # None: the job's worker was lost
@@ -214,7 +221,7 @@ def _entry(job: _Job, spec: FilterSpec, read_opts: dict, *, worker: str | None, 
         "format": mf.FORMAT, "version": mf.VERSION, "status": "ok" if error is None else "error",
         "input": job.input, "output": job.output, "png": job.png, "spec": spec.to_dict(), "read": read_opts,
         "input_stamp": job.stamp, "params": params,
-        "timings": timings, "worker": worker,
+        "timings": timings, "worker": worker, "gpu": gpu,
         "error": None if error is None else f"{type(error).__name__}: {str(error) or repr(error)}",
         "finished": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
     })
@@ -238,7 +245,7 @@ def _job(job: _Job, spec: FilterSpec, read_opts: dict) -> dict:
     A PNG of the output's name that this job does not write (not asked for, or its writing
     failed) is removed once the new output is in place: it would show an earlier result."""
     t0 = time.perf_counter()
-    worker = _worker_address()
+    worker, gpu = _where()
     try:
         with progress.quiet():  # a worker's stderr may be the user's terminal
             record = process(job.input, job.output, spec, read_opts=read_opts)
@@ -250,8 +257,9 @@ def _job(job: _Job, spec: FilterSpec, read_opts: dict) -> dict:
                 if png_s is None:  # not asked for, or failed: no PNG of an earlier result stays
                     png.unlink(missing_ok=True)
     except Exception as exc:  # one bad input fails alone, recorded with its error
-        return _entry(job, spec, read_opts, worker=worker, seconds=time.perf_counter() - t0, error=exc)
-    return _entry(job, spec, read_opts, worker=worker, seconds=time.perf_counter() - t0, record=record, png_s=png_s)
+        return _entry(job, spec, read_opts, worker=worker, gpu=gpu, seconds=time.perf_counter() - t0, error=exc)
+    return _entry(job, spec, read_opts, worker=worker, gpu=gpu, seconds=time.perf_counter() - t0, record=record,
+                  png_s=png_s)
 
 
 # --------------------------------------------------------------------------------------
@@ -301,6 +309,22 @@ class BatchResult:
         return f"{self.ok} ok, {self.failed} failed{skipped} (see {self.manifest})"
 
 
+def _on_gpus(spec: FilterSpec, n: int) -> FilterSpec:
+    """``spec`` as the jobs of ``gpus`` (``n`` GPUs) run it: an FFT method's engine defaults to
+    cupy (checked to be installed: the workers share this environment), the memory limit to
+    each job's share of the host, and a device the pinned workers cannot see is refused."""
+    if spec.method in _SPATIAL_METHODS:
+        check_pinned_device(spec.backend, spec.device)
+    changes: dict[str, Any] = {}
+    if spec.engine is None and spec.method in _FFT_METHODS:
+        changes["engine"] = "cupy"
+    if (changes.get("engine") or spec.engine) == "cupy" and importlib.util.find_spec("cupy") is None:
+        raise missing_extra("cupy", "cuda", "the FFT engine 'cupy' on the GPUs (gpus)")
+    if spec.memory_limit is None:
+        changes["memory_limit"] = limit_bytes() // n
+    return dataclasses.replace(spec, **changes) if changes else spec
+
+
 def _submit(client, jobs: list[_Job], spec: FilterSpec, read_opts: dict, resources: dict | None) -> Iterator[dict]:
     """Run ``jobs`` on ``client``'s workers; yield their entries as they finish.
 
@@ -334,6 +358,7 @@ def run(
     *,
     workers: int | None = None,
     scheduler: str | None = None,
+    gpus: int | str | Sequence[GpuDevice] | None = None,
     png: bool = False,
     force: bool = False,
     read_opts: Mapping[str, Any] | None = None,
@@ -354,15 +379,27 @@ def run(
     left from an earlier run of that name.
 
     Where it runs: ``client`` (a :class:`distributed.Client`), else a client of the scheduler
-    at ``scheduler``, else a new :class:`distributed.LocalCluster` of ``workers`` processes
-    (default: the core count; for a GPU spec, 1) with one thread each, closed on return.
-    Jobs of a spec that computes on a GPU (:func:`needs_gpu`) ask for one unit of the worker
-    resource ``GPU`` (``dask worker ADDRESS --resources GPU=1``, one worker per GPU), so at
-    most one runs per GPU; the local cluster's workers then declare ``GPU=1`` each. A script
+    at ``scheduler``, else a new local cluster, closed on return: with ``gpus``, one worker
+    per GPU (:func:`gpulf.batch.gpu_cluster`), else a :class:`distributed.LocalCluster` of
+    ``workers`` processes (default: the core count; for a GPU spec, 1) with one thread each.
+    Jobs of a spec that computes on a GPU (:func:`needs_gpu`), and every job with ``gpus``,
+    ask for one unit of the worker resource ``GPU`` (``dask worker ADDRESS --resources
+    GPU=1``, one worker per GPU), so at most one runs per GPU; the local cluster's workers
+    then declare ``GPU=1`` each. A script
     may call this at top level without an ``if __name__ == "__main__"`` guard: the local
     cluster's worker processes do not re-run it. Each job plans its memory on its own
     (``memory_limit``, default 80 % of the available memory): with several workers on one
     machine, give the spec a per-job ``memory_limit``.
+
+    With ``gpus`` (a count, ``"all"``, or devices from :func:`gpulf.batch.visible_gpus`), each
+    worker is pinned to its GPU by ``CUDA_VISIBLE_DEVICES``, so inside it the GPU is device 0
+    (cupy device 0, warp ``cuda:0``); a spec's backend and device, or ``$GPULF_BACKEND`` /
+    ``$GPULF_DEVICE`` (which the workers inherit), are read there: leave the device unset or
+    name ``cuda:0``. A spec of an FFT method (``frequency``, ``hybrid``, ``auto``) that names
+    no engine gets ``engine="cupy"``; one that names a host engine (``scipy``) computes on the
+    CPU of each worker, one job per GPU at a time (a check of the machinery without a GPU).
+    A spec without a ``memory_limit`` gets its share of the host: 80 % of the available memory
+    divided by the number of GPUs. Neither changes an output's name (:data:`RESOURCE_KEYS`).
 
     The manifest ``out_dir/manifest.jsonl`` gets one JSON line per job run, written by this
     process as the job finishes (:mod:`gpulf.batch.manifest`): ``status`` ("ok"/"error"),
@@ -370,7 +407,10 @@ def run(
     reading options), ``input_stamp`` (:func:`input_stamp`), ``params`` (the passband,
     SURE's tuning record, the method, kernel support, input shape, invalid fraction),
     ``timings`` (``read_s``, ``tune_s``, ``filter_s``, ``write_s``, ``png_s``, ``total_s``:
-    seconds), ``worker`` (address), ``error`` ("Type: message") and ``finished`` (UTC time).
+    seconds), ``worker`` (address), ``gpu`` (on a worker offering a ``GPU`` resource: the GPU
+    its process is pinned to, :func:`gpulf.batch.pinned_gpu`: ``cuda_visible_devices``,
+    ``index``, ``name``, ``uuid``; else None), ``error`` ("Type: message") and ``finished``
+    (UTC time).
 
     Resume: an input is skipped when the last complete manifest entry of its output has
     status ok, the same result options and the input's current :func:`input_stamp` (an
@@ -387,9 +427,11 @@ def run(
     filter_spec : FilterSpec or dict
     client : distributed.Client, optional
     workers : int, optional
-        Local cluster size (not with ``client``/``scheduler``).
+        Local cluster size (not with ``client``/``scheduler``/``gpus``).
     scheduler : str, optional
         Address of a running scheduler, e.g. ``"tcp://10.0.0.1:8786"``.
+    gpus : int, "all" or sequence of GpuDevice, optional
+        A local cluster of one worker per GPU (not with ``client``/``scheduler``/``workers``).
     png : bool
     force : bool
     read_opts : dict, optional
@@ -403,11 +445,15 @@ def run(
     ------
     InputFileNotFoundError, ParameterError, ParameterTypeError
         Before anything starts: a missing input, a bad spec or option, an output folder that
-        is an input folder.
+        is an input folder; ``gpus`` below 1 or above the number of visible GPUs.
+    BackendError
+        Before anything starts: ``gpus`` and no GPU is visible (the message says how gpulf
+        looked: ``nvidia-smi -L``, else cupy, within ``CUDA_VISIBLE_DEVICES``).
     OutputError
         Before anything starts: the output folder cannot be created or written.
     MissingDependencyError
-        Dask distributed is not installed (extra ``gpulf[dask]``).
+        Dask distributed is not installed (extra ``gpulf[dask]``); with ``gpus``, the engine
+        ``cupy`` and cupy is not installed (extra ``gpulf[cuda]``).
     ResourceError
         The spec needs a GPU and no worker of the cluster declares one.
     """
@@ -417,7 +463,10 @@ def run(
     png = _checks.boolean("png", png)
     force = _checks.boolean("force", force)
     read_opts = _read_options(read_opts)
-    workers = check_target(client, scheduler, workers)
+    workers = check_target(client, scheduler, workers, gpus)
+    devices = None if gpus is None else select_gpus(gpus)
+    if devices is not None:
+        spec = _on_gpus(spec, len(devices))
     sources = _sources(inputs, spec, read_opts)
     out = _out_folder(out_dir)
     jobs = [_Job(src, str(out / f"{name}.npz"), str(out / f"{name}.png") if png else None, input_stamp(src))
@@ -430,16 +479,14 @@ def run(
     skipped = tuple(j.input for j in jobs if j not in todo)
     entries = {j.input: last[j.output] for j in jobs if j not in todo}
     if todo:
-        gpu = needs_gpu(spec)
+        gpu = devices is not None or needs_gpu(spec)
         resources = {GPU: 1} if gpu else None
-        local_workers = (workers or 1) if gpu else workers
-        with connect(client, scheduler, local_workers, resources) as c:
-            if gpu and c.scheduler_info(n_workers=-1).get("workers") and resource_total(c, GPU) < 1:
-                raise ResourceError(
-                    f"the filter spec computes on a GPU (backend={spec.backend!r}, device={spec.device!r}) but no "
-                    f"worker of the cluster declares a {GPU!r} resource: start one worker per GPU with "
-                    f"'dask worker ADDRESS --resources {GPU}=1'"
-                )
+        where = gpu_cluster(devices) if devices is not None else connect(
+            client, scheduler, (workers or 1) if gpu else workers, resources)
+        with where as c:
+            if gpu:
+                require_gpu_workers(c, f"the filter spec (engine={spec.engine!r}, backend={spec.backend!r}, "
+                                       f"device={spec.device!r})")
             for entry in _submit(c, todo, spec, read_opts, resources):
                 mf.append(manifest, entry)
                 entries[entry["input"]] = entry
