@@ -385,9 +385,8 @@ def run(
     Jobs of a spec that computes on a GPU (:func:`needs_gpu`), and every job with ``gpus``,
     ask for one unit of the worker resource ``GPU`` (``dask worker ADDRESS --resources
     GPU=1``, one worker per GPU), so at most one runs per GPU; the local cluster's workers
-    then declare ``GPU=1`` each. A script
-    may call this at top level without an ``if __name__ == "__main__"`` guard: the local
-    cluster's worker processes do not re-run it. Each job plans its memory on its own
+    then declare ``GPU=1`` each. A script may call this at top level without an ``if
+    __name__ == "__main__"`` guard: the local cluster's worker processes do not re-run it. Each job plans its memory on its own
     (``memory_limit``, default 80 % of the available memory): with several workers on one
     machine, give the spec a per-job ``memory_limit``.
 
