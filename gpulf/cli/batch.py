@@ -33,7 +33,8 @@ def add_parser(sub) -> None:
     c.add_argument("--gpus", type=_gpus, default=None, metavar="N|all",
                    help="local cluster of one worker per GPU, the first N visible or all (found by nvidia-smi -L, "
                         "else cupy, within CUDA_VISIBLE_DEVICES), each pinned to its GPU by CUDA_VISIBLE_DEVICES "
-                        "(its device 0, warp cuda:0); --engine defaults to cupy; the manifest names each job's GPU")
+                        "(its device 0, warp cuda:0); the FFT methods' --engine defaults to cupy; the manifest names "
+                        "each job's GPU")
     o = p.add_argument_group("output")
     o.add_argument("--png", action="store_true", help="also write the centre view as an sRGB PNG")
     r = o.add_mutually_exclusive_group()
