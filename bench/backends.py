@@ -73,6 +73,7 @@ from _common import RESULTS, RunClock, machine, markdown, parser, save_png, slug
 
 import gpulf  # noqa: E402
 from gpulf import design, fir, metrics, planner, progress, reference, simulate  # noqa: E402
+from gpulf.backends.base import view_chunks  # noqa: E402
 
 PASSBAND = {"kind": "hyperfan", "slope1": 0.0, "slope2": 2.0, "bw": 0.035}
 SIZES = ("9x9x128x128x3", "17x17x128x128x3", "17x17x256x256x3", "17x17x512x512x3", "17x17x1024x1024x3")
@@ -277,7 +278,11 @@ def add_run_estimate(row: dict, shape, K) -> None:
     192 bytes per support sample, which ``gpulf.plan`` includes, is not part of it, as in
     ``bench/memory.py``); else the plan's estimate."""
     if row["method"].startswith("spatial"):
-        sp = planner.spatial_footprint(shape, K, row["taps"], output=row["method"].split("-")[1])
+        output = row["method"].split("-")[1]
+        nt, ns, nv, nu, nc = shape
+        chunks = view_chunks(0, 1 if output == "slice" else nt * ns, nv * nu, row["taps"] * (nc + 1), channels=nc)
+        sp = planner.spatial_footprint(shape, K, row["taps"], output=output,
+                                       views_per_chunk=max(b - a for a, b in chunks))
         row["estimate_run_bytes"] = max(sp["phases"]["checks"], sp["phases"]["run"])
     elif row["method"] == "oaconvolve":
         row["estimate_bytes"] = row["estimate_run_bytes"] = int(
@@ -336,7 +341,7 @@ def run_sizes(args, mach, res, log) -> list[dict]:
                 if method not in args.methods:
                     continue
                 est = pl["slice" if method != "spatial-full" else "full"][
-                    "frequency" if method == "oaconvolve" else method]
+                    "frequency" if method == "oaconvolve" else "spatial" if method.startswith("spatial") else method]
                 row = {"shape": sz, "method": method, "backend": backend or "scipy", "support": sname(K),
                        "taps": len(taps) if method.startswith("spatial") else None,
                        "estimate_bytes": est.memory, "plan_flops": est.flops}

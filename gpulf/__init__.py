@@ -7,8 +7,11 @@ in the spatial domain as parallel kernels (:mod:`gpulf.backends`: OpenCL, Warp, 
 Layout: a light field is ``lf[t, s, v, u, c]``, float32, linear intensity in [0, 1]; a
 slope ``m`` is the disparity in pixels per camera step. See docs/design.md and the README.
 
-Submodules load on first use: ``gpulf.design``, ``gpulf.reference``, ``gpulf.fir``,
-``gpulf.io``, ``gpulf.simulate``, ``gpulf.metrics``, ``gpulf.geometry``, ...
+``gpulf.filter`` and ``gpulf.plan`` are the filtering entry (:mod:`gpulf.filtering`): one
+call filters an array, a memmap or a :class:`LightField` with the method that fits (or the
+one named in :data:`gpulf.planner.METHODS`). Submodules load on first use: ``gpulf.design``,
+``gpulf.reference``, ``gpulf.hybrid``, ``gpulf.fir``, ``gpulf.io``, ``gpulf.simulate``,
+``gpulf.metrics``, ``gpulf.geometry``, ...
 """
 
 from __future__ import annotations
@@ -31,15 +34,15 @@ __version__ = "0.1.0"
 
 _SUBMODULES = {
     "backends", "batch", "design", "export", "figures", "fir", "fftengine", "geometry", "hybrid", "io",
-    "metrics", "noise", "planner", "reference", "simulate", "tune", "backscatter", "view",
+    "metrics", "noise", "planner", "reference", "simulate", "tune", "backscatter", "view", "filtering", "overlap",
 }
 #: Functions re-exported from submodules, loaded on first use.
 _FUNCTIONS = {
     "render_slice": "ops",
     "convolve": "ops",
     "shift_sum": "ops",
-    "plan": "planner",
-    "filter": "planner",
+    "plan": "filtering",
+    "filter": "filtering",
 }
 
 __all__ = [

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from ._arrays import Pages
 from .errors import DataError, ParameterError, ParameterTypeError, ResourceError
 
 #: Default threshold below which a filtered weight marks an output sample invalid
@@ -193,25 +194,38 @@ def lightfield(lf: Any, name: str = "lf", *, allow_4d: bool = True) -> tuple[np.
     return arr, was_4d
 
 
-def weight(w: Any, lf_shape: Sequence[int], name: str = "weight") -> np.ndarray | None:
+def weight(w: Any, lf_shape: Sequence[int], name: str = "weight", *, zero_nonfinite: bool = True
+           ) -> np.ndarray | None:
     """Check an optional per-sample weight ``(Nt, Ns, Nv, Nu)`` in [0, 1].
 
-    Non-finite weights are treated as 0 (missing). Values are not clipped silently: a weight
-    outside [0, 1] is an error.
+    Non-finite weights are treated as 0 (missing): with ``zero_nonfinite`` they are set to 0
+    in a copy, otherwise left for the caller (the streaming filters zero them tile by tile).
+    Values are not clipped silently: a weight outside [0, 1] is an error. The check runs one
+    view row at a time, so a ``numpy.memmap`` weight stays mapped (its pages dropped as it
+    goes) and is returned as it is unless a copy is needed.
     """
     if w is None:
         return None
-    arr = np.asarray(w)
+    arr = w if isinstance(w, np.ndarray) else np.asarray(w)
     if arr.dtype.kind not in "biuf":
         raise ParameterTypeError(f"{name} must be a real numeric array, got dtype {arr.dtype}")
     want = tuple(lf_shape[:4])
     if arr.shape != want:
         raise ParameterError(f"{name} must have shape (Nt, Ns, Nv, Nu) = {want}, got {arr.shape}")
-    arr = arr.astype(np.float64 if arr.dtype == np.float64 else np.float32, copy=False)
-    finite = np.isfinite(arr)
-    if not finite.all():
-        arr = np.where(finite, arr, 0).astype(arr.dtype)
-    lo, hi = float(arr.min()), float(arr.max())
+    if zero_nonfinite:
+        arr = arr.astype(np.float64 if arr.dtype == np.float64 else np.float32, copy=False)
+    pages, lo, hi, finite = Pages(arr), math.inf, -math.inf, True
+    for t in range(arr.shape[0]):
+        slab = np.asarray(arr[t])
+        ok = np.isfinite(slab)
+        vals = slab if ok.all() else slab[ok]
+        finite = finite and vals.size == slab.size
+        if vals.size:
+            lo, hi = min(lo, float(vals.min())), max(hi, float(vals.max()))
+        pages.release(arr[t])
+    if not finite and zero_nonfinite:
+        arr = np.where(np.isfinite(arr), arr, 0).astype(arr.dtype)
+        lo, hi = min(lo, 0.0), max(hi, 0.0)
     if lo < 0 or hi > 1:
         raise ParameterError(f"{name} values must be in [0, 1], got range [{lo:g}, {hi:g}]")
     return arr
@@ -251,6 +265,7 @@ def samples(data: np.ndarray, weight: np.ndarray | None, *, clamp: bool, name: s
     clamp = clamp and data.dtype.kind == "f"
     valid = above = 0
     top = -math.inf
+    pages, wpages = Pages(data), Pages(weight)  # a memmap's pages are dropped view by view
     for t in range(data.shape[0]):
         for s in range(data.shape[1]):
             x = np.asarray(data[t, s])
@@ -258,12 +273,14 @@ def samples(data: np.ndarray, weight: np.ndarray | None, *, clamp: bool, name: s
             if weight is not None:
                 w = np.asarray(weight[t, s]) > 0
                 ok &= w[..., None] if x.ndim == w.ndim + 1 else w
+                wpages.release(weight[t, s])
             valid += int(np.count_nonzero(ok))
             if clamp:
                 far = (x > SCALE_LIMIT) & ok
                 above += int(np.count_nonzero(far))
                 if far.any():
                     top = max(top, float(x[far].max()))
+            pages.release(data[t, s])
     if valid == 0:
         raise DataError(f"{name} has no valid sample (every sample is NaN or infinite, or has weight 0): "
                         "nothing to filter")

@@ -18,65 +18,29 @@ on both sides of the data may alias harmlessly into itself (:func:`fft_shape`).
 
 from __future__ import annotations
 
-import functools
 import math
-import mmap
-import os
 import time
 from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from . import _checks, planner, progress
-from ._atomic import atomic_memmap
-from .errors import ParameterError, ParameterTypeError, ResourceError
+from . import _arrays, _checks, overlap, planner, progress
+from .errors import ParameterTypeError, ResourceError
 from .fftengine import Engine, get_engine
 from .fir import design_kernel, kernel_support
+from .lightfield import like, unpack
 from .reference import normalise, prepare
 
-__all__ = ["filter", "fft_shape", "write_output", "write_all"]
+__all__ = ["filter", "fft_shape"]
 
-
-
-# --------------------------------------------------------------------------------------
-# kernel
-# --------------------------------------------------------------------------------------
-# --------------------------------------------------------------------------------------
-# block geometry
-# --------------------------------------------------------------------------------------
-def _blocks(n: int, b: int) -> list[tuple[int, int]]:
-    return [(i, min(i + b, n)) for i in range(0, n, b)]
-
-
-def _tile(b0: int, b1: int, n: int, k: int) -> tuple[int, int, int]:
-    """Input range ``[a, e)`` that output ``[b0, b1)`` reads, clipped, and the FFT length it needs.
-
-    The tile sits at index 0 of the circular buffer. Outputs land at ``b + o - a``; taps that
-    leave the tile must wrap only onto zero padding: ``F >= e - (b0 + o - k + 1)`` (left
-    wrap) and ``F >= b1 + o - a`` (right wrap), ``o = k // 2``.
-    """
-    o = k // 2
-    a, e = max(0, b0 - (k - 1 - o)), min(n, b1 + o)
-    return a, e, max(e - (b0 + o - k + 1), b1 + o - a)
-
-
-@functools.lru_cache(maxsize=4096)
-def _axis_len(n: int, b: int, k: int) -> int:
-    """Longest linear length any block of an axis needs (cached: the planner asks often)."""
-    return max(_tile(b0, b1, n, k)[2] for b0, b1 in _blocks(n, b))
-
-
-def fft_shape(shape: Sequence[int], support: Sequence[int], block: Sequence[int], engine: Engine) -> tuple[int, ...]:
-    """Block transform size ``F`` (4 ints): ``t, s`` whole, ``v, u`` per ``block``; real axis u."""
-    nt, ns, nv, nu = shape[:4]
-    bs = (nt, ns, min(block[0], nv), min(block[1], nu))
-    lens = [_axis_len(n, b, k) for n, b, k in zip((nt, ns, nv, nu), bs, support)]
-    return tuple(engine.fast_len(m, real=(i == 3)) for i, m in enumerate(lens))
+#: The block transform size (:func:`gpulf.overlap.fft_shape`).
+fft_shape = overlap.fft_shape
 
 
 def _fold(kernel: np.ndarray, F: Sequence[int]) -> np.ndarray:
     """Alias a kernel longer than the transform onto it (sum of its length-F pieces per axis);
-    the circular product then equals the convolution with the whole kernel (see _tile)."""
+    the circular product then equals the convolution with the whole kernel (see
+    :func:`gpulf.overlap.tile`)."""
     for ax, f in enumerate(F):
         k = kernel.shape[ax]
         if k > f:
@@ -88,125 +52,11 @@ def _fold(kernel: np.ndarray, F: Sequence[int]) -> np.ndarray:
     return kernel
 
 
-# --------------------------------------------------------------------------------------
-# mapped memory: keep the resident set bounded while streaming through memmaps
-# --------------------------------------------------------------------------------------
-_byte_bounds = getattr(getattr(np.lib, "array_utils", None), "byte_bounds", None) or getattr(np, "byte_bounds", None)
-
-
-class _Pages:
-    """Drops the mapped pages of a shared ``numpy.memmap`` once a slab has been used.
-
-    Pages read from (or written to) a memory map count in the process' resident set until
-    the kernel reclaims them, so streaming through a file larger than RAM would still look
-    like (and, under a cgroup limit, be charged as) using all of it. ``MADV_DONTNEED`` on a
-    shared file mapping only unmaps: written pages stay dirty in the page cache and reach the
-    file. Private (copy-on-write, ``mode="c"``) maps are left alone — dropping their pages
-    would discard the caller's changes. A no-op for ordinary arrays.
-    """
-
-    def __init__(self, arr: np.ndarray):
-        self._mm = None
-        if isinstance(arr, np.memmap) and getattr(arr, "mode", None) in ("r", "r+", "w+") and _byte_bounds:
-            mm = getattr(arr, "_mmap", None)
-            if isinstance(mm, mmap.mmap) and hasattr(mm, "madvise"):
-                view = np.frombuffer(mm, dtype=np.uint8)
-                self._base = view.ctypes.data
-                del view  # no buffer export may outlive this (it would pin the map)
-                self._mm, self._len = mm, len(mm)
-
-    def release(self, part: np.ndarray) -> None:
-        if self._mm is None or part.size == 0:
-            return
-        lo, hi = _byte_bounds(part)
-        page = mmap.PAGESIZE
-        start = max(0, (lo - self._base) // page * page)
-        stop = min(self._len, -(-(hi - self._base) // page) * page)
-        if stop > start:
-            try:
-                self._mm.madvise(mmap.MADV_DONTNEED, start, stop - start)
-            except (OSError, ValueError):
-                self._mm = None  # not supported here: stop trying
-
-
-def _read(src: np.ndarray, pages: _Pages, sl: tuple) -> np.ndarray:
-    """Copy ``src[:, :, sl...]`` into RAM one view row ``t`` at a time, dropping mapped pages."""
-    first = np.asarray(src[(0, slice(None)) + sl])
-    out = np.empty((src.shape[0],) + first.shape, dtype=first.dtype)
-    out[0] = first
-    pages.release(src[0])
-    for t in range(1, src.shape[0]):
-        out[t] = src[(t, slice(None)) + sl]
-        pages.release(src[t])
-    return out
-
-
-def _write(dst: np.ndarray, pages: _Pages, sl: tuple, blk: np.ndarray) -> None:
-    for t in range(dst.shape[0]):
-        dst[(t, slice(None)) + sl] = blk[t]
-        pages.release(dst[(t, slice(None)) + sl])
-
-
-# --------------------------------------------------------------------------------------
-# the filter
-# --------------------------------------------------------------------------------------
-def _source(lf) -> tuple[np.ndarray, bool]:
-    """The input as a 5D array view without reading it (memmaps stay memmaps)."""
-    arr = lf if isinstance(lf, np.ndarray) else np.asarray(lf)
-    if arr.dtype == object or arr.dtype.kind not in "biuf":
-        raise ParameterTypeError(f"lf must be a real numeric array, got dtype {arr.dtype}")
-    if arr.ndim not in (4, 5):
-        raise ParameterError(f"lf must have 4 (t, s, v, u) or 5 (t, s, v, u, c) dimensions, got {arr.ndim} (shape {arr.shape})")
-    if min(arr.shape) < 1:
-        raise ParameterError(f"lf has an empty dimension: shape {arr.shape}")
-    return (arr[..., None] if arr.ndim == 4 else arr), arr.ndim == 4
-
-
-def _weight_source(weight, shape4) -> np.ndarray | None:
-    """Check a weight's shape and range in slabs (it may be a memmap) before any filtering."""
-    if weight is None:
-        return None
-    w = weight if isinstance(weight, np.ndarray) else np.asarray(weight)
-    if w.dtype.kind not in "biuf":
-        raise ParameterTypeError(f"weight must be a real numeric array, got dtype {w.dtype}")
-    if w.shape != tuple(shape4):
-        raise ParameterError(f"weight must have shape (Nt, Ns, Nv, Nu) = {tuple(shape4)}, got {w.shape}")
-    pages = _Pages(w)
-    lo, hi = math.inf, -math.inf
-    for t in range(w.shape[0]):
-        slab = np.asarray(w[t])
-        vals = slab[np.isfinite(slab)]
-        if vals.size:
-            lo, hi = min(lo, float(vals.min())), max(hi, float(vals.max()))
-        pages.release(w[t])
-    if lo < 0 or hi > 1:
-        raise ParameterError(f"weight values must be in [0, 1], got range [{lo:g}, {hi:g}]")
-    return w
-
-
 def _block_arg(block, shape4) -> tuple[int, int]:
     if isinstance(block, (int, np.integer)) and not isinstance(block, bool):
         block = (block, block)
     bv, bu = _checks.shape("block", block, 2)
     return min(bv, shape4[2]), min(bu, shape4[3])
-
-
-def _out_target(out, shape, dtype):
-    """``(array to write, path or None)``; a path gets an atomic .npy memmap later."""
-    if out is None:
-        return None, None
-    if isinstance(out, (str, os.PathLike)):
-        p = os.fspath(out)
-        if not p.endswith(".npy"):
-            raise ParameterError(f"out must be an array or a path ending in .npy, got {p!r}")
-        return None, p
-    if not isinstance(out, np.ndarray):
-        raise ParameterTypeError(f"out must be None, an ndarray, a numpy.memmap or a .npy path, got {type(out).__name__}")
-    if out.shape != tuple(shape):
-        raise ParameterError(f"out must have the light field's shape {tuple(shape)}, got {out.shape}")
-    if out.dtype.kind != "f" or not out.flags.writeable:
-        raise ParameterError(f"out must be a writeable float array, got dtype {out.dtype}, writeable={out.flags.writeable}")
-    return out, None
 
 
 def filter(
@@ -217,6 +67,8 @@ def filter(
     out=None,
     *,
     weight=None,
+    weight_out=None,
+    view: tuple[int, int] | None = None,
     normalize: bool = True,
     clamp: bool = True,
     support: Sequence[int] | None = None,
@@ -233,9 +85,10 @@ def filter(
 
     Parameters
     ----------
-    lf : array_like or numpy.memmap, shape (Nt, Ns, Nv, Nu, C) or (Nt, Ns, Nv, Nu)
+    lf : array_like, numpy.memmap or LightField, shape (Nt, Ns, Nv, Nu, C) or (Nt, Ns, Nv, Nu)
         Linear intensities; integer types are scaled to [0, 1] tile by tile. Read one tile at
-        a time: a memmap is never loaded whole.
+        a time: a memmap is never loaded whole. A LightField brings its weight and gets a
+        LightField back.
     builder : callable ``shape -> H``
         A :class:`gpulf.design.Passband` or any function giving a passband in FFT order.
     block : int or (Bv, Bu), optional
@@ -245,13 +98,19 @@ def filter(
     memory_limit : int or str, optional
         Bytes (or ``"2GiB"``, ``"500MB"``) the call may use beyond its input; default 80 % of
         the available physical memory. A request whose estimate
-        (:func:`gpulf.planner.hybrid_footprint`) exceeds
-        it is refused with :class:`~gpulf.errors.ResourceError` before any work.
+        (:func:`gpulf.planner.hybrid_footprint`) exceeds it is refused with
+        :class:`~gpulf.errors.ResourceError` before any work.
     out : None, ndarray, numpy.memmap or path to a ``.npy`` file
         Where to write the result. A path is created as a ``.npy`` memmap under a temporary
         name and renamed when complete, so an interrupted run leaves nothing under that name.
     weight : array_like or numpy.memmap (Nt, Ns, Nv, Nu), optional
         Per-sample weight in [0, 1]; non-finite samples always get weight 0.
+    weight_out : None, ndarray, numpy.memmap or path to a ``.npy`` file
+        Where to write the filtered weight (as ``out``; a LightField result holds it). With
+        ``out`` and ``weight_out`` both on disk, memory is bounded by the block.
+    view : (t0, s0), optional
+        Compute one output view only: the output is (Nv, Nu, C) (and the weight (Nv, Nu));
+        every block still transforms all views, but inverts only this one.
     normalize, clamp, min_weight :
         As for :func:`gpulf.reference.filter_fft`.
     support : (Kt, Ks, Kv, Ku), optional
@@ -260,19 +119,20 @@ def filter(
         FFT engine (default scipy on all cores); GPU engines keep the spectra on the device.
     precision : {"single", "double"}
     return_weight : bool
-        Also return the filtered weight, an in-RAM (Nt, Ns, Nv, Nu) array (None if not
-        ``normalize``).
+        Also return the filtered weight (Nt, Ns, Nv, Nu), in RAM unless ``weight_out`` says
+        otherwise (None if not ``normalize``).
     return_info : bool
         Also return a dict: engine, block, fft_shape, support, blocks, seconds, the memory
         estimate.
 
     Returns
     -------
-    out : ndarray or numpy.memmap, the input's shape, float32 (float64 for double)
-    weight : ndarray (Nt, Ns, Nv, Nu) or None, if ``return_weight``
+    out : ndarray, numpy.memmap or LightField, the input's shape, float32 (float64 for double)
+    weight : ndarray (Nt, Ns, Nv, Nu) or None, if ``return_weight`` (or ``weight_out``)
     info : dict, if ``return_info``
     """
-    src, was_4d = _source(lf)
+    data, weight, template = unpack(lf, weight)
+    src, was_4d = _arrays.source(data)
     nt, ns, nv, nu, nc = src.shape
     shape4 = (nt, ns, nv, nu)
     normalize = _checks.boolean("normalize", normalize)
@@ -280,20 +140,32 @@ def filter(
     return_weight = _checks.boolean("return_weight", return_weight)
     min_weight = _checks.number("min_weight", min_weight, lo=0)
     dtype = np.float32 if _checks.choice("precision", precision, ("single", "double")) == "single" else np.float64
+    if view is not None:
+        view = _checks.view_index("view", view, (nt, ns))
     eng = get_engine(engine)
     limit = planner.limit_bytes(memory_limit)
-    out_shape = shape4 if was_4d else src.shape
-    dst, path = _out_target(out, out_shape, dtype)
+    # where the output goes: the whole light field, or one view
+    lead = (1, 1) if view is not None else (nt, ns)
+    full = (*lead, nv, nu, nc)
+    out_shape = full[:4] if was_4d else full
+    w_shape = full[:4] if view is None else (nv, nu)
+    if view is not None:
+        out_shape = out_shape[2:]
+    _arrays.out_target(out, out_shape, dtype)
+    # the filtered weight is kept when asked for, written to weight_out, or part of a LightField
+    want_weight = normalize and (return_weight or weight_out is not None or (template is not None and view is None))
+    _arrays.out_target(weight_out, w_shape, dtype, "weight_out")
     if support is None:
         if not callable(builder):
             raise ParameterTypeError(f"builder must be a callable shape -> H, got {type(builder).__name__}")
         K = kernel_support(builder, (nt, ns))
     else:
         K = _checks.shape("support", support, 4)
-    w = _weight_source(weight, shape4)
+    w = _checks.weight(weight, shape4, zero_nonfinite=False)
     fp_kw = dict(precision=precision, in_itemsize=src.dtype.itemsize, weighted=w is not None, normalize=normalize,
-                 return_weight=return_weight, output_in_memory=dst is None and path is None,
-                 input_mapped=isinstance(src, np.memmap))
+                 return_weight=want_weight, output_in_memory=not _arrays.is_stream(out),
+                 weight_in_memory=not _arrays.is_stream(weight_out), input_mapped=isinstance(src, np.memmap),
+                 view=view is not None)
     dev = eng.memory()
     dev_limit = None if dev is None else int(0.9 * dev[0])
     if block is None:
@@ -303,7 +175,8 @@ def filter(
             raise ResourceError(
                 f"no block fits memory_limit={planner.format_bytes(limit)}: even the smallest block "
                 f"needs {planner.format_bytes(fp['host'])} (kernel support {K}, fft size {fp['fft_shape']}); "
-                "raise memory_limit, give a smaller support, or write the output to a memmap (out=path)"
+                "raise memory_limit, give a smaller support, or write the output (and its weight) to memmaps "
+                "(out=path, weight_out=path)"
             )
     else:
         blk = _block_arg(block, shape4)
@@ -317,14 +190,16 @@ def filter(
             + "; use a smaller block (or block=None to choose one)"
         )
     t0 = time.perf_counter()
-    wout = np.empty(shape4, dtype) if (return_weight and normalize) else None
 
-    def fill(target):
-        _run(src=src, dst=target[..., None] if was_4d else target, wout=wout, builder=builder, K=K, blk=blk,
-             eng=eng, w=w, dtype=dtype, normalize=normalize, clamp=clamp, min_weight=min_weight)
+    def fill(target, wtarget=None):
+        dst = target.reshape(full)  # a view: one view's (Nv, Nu, C), or no channel axis
+        wdst = None if wtarget is None else wtarget.reshape(full[:4])
+        _run(src=src, dst=dst, wdst=wdst, view=view, builder=builder, K=K, blk=blk, eng=eng, w=w, dtype=dtype,
+             normalize=normalize, clamp=clamp, min_weight=min_weight)
 
+    targets = [(out, out_shape, dtype, "out")] + ([(weight_out, w_shape, dtype, "weight_out")] if want_weight else [])
     try:
-        result = write_output(out, out_shape, dtype, fill)
+        result, *wres = _arrays.write_outputs(targets, fill)
     finally:
         eng.release()
     info = {
@@ -332,36 +207,11 @@ def filter(
         "halo": tuple(k // 2 for k in K), "blocks": math.ceil(nv / blk[0]) * math.ceil(nu / blk[1]),
         "seconds": time.perf_counter() - t0, "memory_estimate": fp["host"], "device_memory_estimate": fp["device"],
     }
-    res = (result,) + ((wout,) if return_weight else ()) + ((info,) if return_info else ())
+    wres = wres[0] if wres else None
+    if view is None:
+        result = like(template, result, wres)
+    res = (result,) + ((wres,) if return_weight else ()) + ((info,) if return_info else ())
     return res[0] if len(res) == 1 else res
-
-
-def write_output(out, shape: Sequence[int], dtype, fill: Callable[[np.ndarray], None]) -> np.ndarray:
-    """Run ``fill(target)`` on the array ``out`` names and return it.
-
-    ``out`` None: a new in-RAM array; an ndarray or memmap: itself (flushed afterwards); a
-    ``.npy`` path: a memmap under a temporary name in the same folder, renamed onto the path
-    only once ``fill`` has returned (then reopened read-only).
-    """
-    dst, path = _out_target(out, shape, dtype)
-    if path is None:
-        target = np.empty(tuple(shape), dtype) if dst is None else dst
-        fill(target)
-        if isinstance(target, np.memmap):
-            target.flush()
-        return target
-    with atomic_memmap(path, tuple(shape), dtype) as mm:
-        fill(mm)
-    del mm
-    return np.load(path, mmap_mode="r")
-
-
-def write_all(dst: np.ndarray, res: np.ndarray) -> None:
-    """``dst[...] = res`` one view row at a time, dropping a memmap's written pages as it goes."""
-    pages = _Pages(dst)
-    for t in range(dst.shape[0]):
-        dst[t] = res[t]
-        pages.release(dst[t])
 
 
 def _spectrum(eng: Engine, a: np.ndarray, F, Kf):
@@ -370,31 +220,37 @@ def _spectrum(eng: Engine, a: np.ndarray, F, Kf):
     return X
 
 
-def _run(*, src, dst, wout, builder, K, blk, eng, w, dtype, normalize, clamp, min_weight):
+def _run(*, src, dst, wdst, view, builder, K, blk, eng, w, dtype, normalize, clamp, min_weight):
+    """Every block: read its tile, transform, multiply, invert the kept part, normalise,
+    write. ``dst`` (and ``wdst``) have the shape (Nt', Ns', Nv, Nu, C) of what is kept: all
+    views, or the one ``view`` (Nt' = Ns' = 1)."""
     nt, ns, nv, nu, nc = src.shape
     kernel, _ = design_kernel(builder, K, dtype)
     F = fft_shape(src.shape, K, blk, eng)
     Kf = eng.rfftn(_fold(kernel, F), F)
     del kernel
-    src_pages, dst_pages = _Pages(src), _Pages(dst)
-    w_pages = _Pages(w) if w is not None else None
+    src_pages, dst_pages = _arrays.Pages(src), _arrays.Pages(dst)
+    w_pages, wdst_pages = _arrays.Pages(w), _arrays.Pages(wdst)
     # t, s: one block of the whole extent; outputs sit at index o (the tile starts at 0)
-    crop_ts = [slice(k // 2, k // 2 + n) for k, n in ((K[0], nt), (K[1], ns))]
-    todo = [(v, u) for v in _blocks(nv, blk[0]) for u in _blocks(nu, blk[1])]
+    t_keep, s_keep = (slice(0, nt), slice(0, ns)) if view is None else (slice(view[0], view[0] + 1),
+                                                                      slice(view[1], view[1] + 1))
+    crop_ts = [slice(k // 2 + r.start, k // 2 + r.stop) for k, r in ((K[0], t_keep), (K[1], s_keep))]
+    lead = dst.shape[:2]
+    todo = [(v, u) for v in overlap.blocks(nv, blk[0]) for u in overlap.blocks(nu, blk[1])]
     shared_weight = None
     for (v0, v1), (u0, u1) in progress.progress(todo, total=len(todo), desc="hybrid", unit="block"):
-        av, ev, _ = _tile(v0, v1, nv, K[2])
-        au, eu, _ = _tile(u0, u1, nu, K[3])
+        av, ev, _ = overlap.tile(v0, v1, nv, K[2])
+        au, eu, _ = overlap.tile(u0, u1, nu, K[3])
         sl = (slice(av, ev), slice(au, eu))
-        raw = _read(src, src_pages, sl)
-        wt = _read(w, w_pages, sl) if w is not None else None
+        raw = _arrays.read_slab(src, src_pages, sl)
+        wt = _arrays.read_slab(w, w_pages, sl) if w is not None else None
         x, wx, _ = prepare(raw, wt, dtype=dtype)
         if wx is not None:
             wx = wx.astype(dtype, copy=False)  # a float32 weight must not make double transforms single
         del raw, wt
         crop = (*crop_ts, slice(v0 + K[2] // 2 - av, v1 + K[2] // 2 - av),
                 slice(u0 + K[3] // 2 - au, u1 + K[3] // 2 - au))
-        acc = np.empty((nt, ns, v1 - v0, u1 - u0, nc), dtype)
+        acc = np.empty((*lead, v1 - v0, u1 - u0, nc), dtype)
         for c in range(nc):
             a = x[..., c] if wx is None else x[..., c] * wx
             acc[..., c] = eng.download(eng.irfftn(_spectrum(eng, a, F, Kf), F, crop))
@@ -416,7 +272,8 @@ def _run(*, src, dst, wout, builder, K, blk, eng, w, dtype, normalize, clamp, mi
         del wx
         res, wres = normalise(acc, wacc, clamp, min_weight)
         del acc
-        _write(dst, dst_pages, (slice(v0, v1), slice(u0, u1)), res)
-        if wout is not None:
-            wout[:, :, v0:v1, u0:u1] = wres
+        out_sl = (slice(v0, v1), slice(u0, u1))
+        _arrays.write_slab(dst, dst_pages, out_sl, res)
+        if wdst is not None:
+            _arrays.write_slab(wdst, wdst_pages, out_sl, wres)
         del res, wres, wacc  # before the next tile is read

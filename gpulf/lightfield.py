@@ -1,4 +1,10 @@
-"""The light-field container: samples, optional weight, geometry and metadata together."""
+"""The light-field container: samples, optional weight, geometry and metadata together.
+
+Every public function that takes a light field takes a :class:`LightField` or an array: it
+calls :func:`unpack` first (a LightField brings its own weight) and, where its result is a
+light field, :func:`like` last, so a LightField in gives a LightField out (the filtered
+samples and weight, the input's geometry and metadata) and an array in gives an array out.
+"""
 
 from __future__ import annotations
 
@@ -12,7 +18,7 @@ from . import _checks
 from .errors import ParameterTypeError
 from .geometry import Geometry
 
-__all__ = ["LightField"]
+__all__ = ["LightField", "unpack", "like"]
 
 
 @dataclass
@@ -70,3 +76,30 @@ class LightField:
         ct, cs = self.centre
         t0, s0 = _checks.view_index("view", (ct if t is None else t, cs if s is None else s), self.views)
         return np.asarray(self.data[t0, s0])
+
+
+def unpack(lf: Any, weight: Any = None) -> tuple[Any, Any, LightField | None]:
+    """``(samples, weight, the LightField or None)`` of a light-field argument.
+
+    A :class:`LightField` brings its own weight unless ``weight`` is given (an explicit
+    weight wins); anything else is returned as it came, for the caller's own checks (a
+    ``numpy.memmap`` stays one: nothing is read here).
+    """
+    if isinstance(lf, LightField):
+        return lf.data, (lf.weight if weight is None else weight), lf
+    return lf, weight, None
+
+
+def like(template: LightField | None, data: np.ndarray, weight: np.ndarray | None):
+    """A filter's result in the form its input had: ``data`` itself for an array input, else a
+    :class:`LightField` of ``data`` and ``weight`` with ``template``'s geometry and (a copy
+    of) its metadata.
+
+    ``data`` (Nt, Ns, Nv, Nu, C) and ``weight`` (Nt, Ns, Nv, Nu) come from a gpulf filter,
+    valid by construction, and are not checked again: a memmap output is not read back.
+    """
+    if template is None:
+        return data
+    out = object.__new__(LightField)  # no __post_init__: it would read a memmap weight whole
+    out.data, out.weight, out.geometry, out.meta = data, weight, template.geometry, dict(template.meta)
+    return out

@@ -15,16 +15,18 @@ from typing import Any
 
 import numpy as np
 
-from . import _checks
+from . import _arrays, _checks, filtering, planner
+from .backscatter import filter_with_compensation
 from .design import Passband
 from .errors import ParameterError, ParameterTypeError
 from .lightfield import LightField
 
 __all__ = ["FilterSpec", "run", "process", "METHODS", "OUTPUT_SUFFIXES"]
 
-#: ``circular`` is the toolbox's ``LFFilt4DFFT`` (H at the light field's size, wrapping at the
-#: borders); the others are :func:`gpulf.filter`'s linear methods.
-METHODS = ("auto", "frequency", "hybrid", "spatial", "circular")
+#: What a spec's ``method`` may be: ``auto`` or one of :data:`gpulf.planner.METHODS`, the
+#: methods of :func:`gpulf.filter` (``circular`` is the toolbox's ``LFFilt4DFFT``: H at the
+#: light field's size, wrapping at the borders; the others are linear).
+METHODS = ("auto", *planner.METHODS)
 #: What :func:`process` can write: a whole light field, or one view as an image.
 OUTPUT_SUFFIXES = (".npz", ".npy", ".png", ".tif", ".tiff")
 _FAMILIES = ("hyperfan", "plane", "dualfan", "hypercone", "gaussian")
@@ -86,7 +88,7 @@ class FilterSpec:
             _checks.choice("auto", self.auto, _FAMILIES)
         if self.fixed is not None and self.auto is None:
             raise ParameterError("fixed parameters apply to auto tuning only")
-        _checks.choice("method", self.method, METHODS)
+        planner.method_name(self.method)
         if self.taps is not None:
             _checks.number("taps", self.taps, lo=0, lo_open=True)
         if self.backscatter is not None:
@@ -98,9 +100,7 @@ class FilterSpec:
 
             _checks.choice("engine", self.engine, ("scipy", "numpy", "cupy", "pyvkfft", *available_engines()))
         if self.memory_limit is not None:
-            from .planner import parse_bytes
-
-            parse_bytes(self.memory_limit)
+            planner.parse_bytes(self.memory_limit)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -125,16 +125,21 @@ def _resolve(lf: LightField, spec: FilterSpec) -> tuple[Passband, dict | None]:
     return res.passband, res.to_dict()
 
 
-def run(lf: LightField, spec: FilterSpec, *, out=None, name: str | None = None) -> tuple[LightField, dict]:
+def run(lf: LightField, spec: FilterSpec, *, out=None, weight_out=None, view: tuple[int, int] | None = None,
+        name: str | None = None) -> tuple[LightField | np.ndarray, dict]:
     """Filter one light field as ``spec`` says.
 
     Parameters
     ----------
     lf : LightField
     spec : FilterSpec
-    out : optional
-        Destination for the hybrid method (array, memmap or ``.npy`` path), streamed block
-        by block; other methods compute in memory.
+    out, weight_out : optional
+        Destinations of the samples and the filtered weight (arrays, memmaps or ``.npy``
+        paths, as for :func:`gpulf.filter`): the hybrid method streams into them block by
+        block, the others copy. Not with backscatter compensation (it needs the whole
+        result in memory).
+    view : (t, s), optional
+        Filter this one view only (the spatial method renders just it).
     name : str, optional
         What to call the light field in error messages (default: its ``meta["source"]``).
 
@@ -146,7 +151,7 @@ def run(lf: LightField, spec: FilterSpec, *, out=None, name: str | None = None) 
 
     Returns
     -------
-    result : LightField
+    result : LightField, or the view's image (Nv, Nu, C) with ``view``
         Filtered samples and weight (0 where invalid), the input's geometry, and the input's
         metadata plus ``meta["gpulf_filter"]``: the spec, the passband, tuning results, the
         method that ran and the timings.
@@ -157,51 +162,46 @@ def run(lf: LightField, spec: FilterSpec, *, out=None, name: str | None = None) 
     _checks.samples(lf.data, lf.weight, clamp=spec.clamp, name=name or str(lf.meta.get("source", "the light field")))
     pb, tuned = _resolve(lf, spec)
     t_tune = time.perf_counter() - t0
-    weights: dict[str, np.ndarray] = {}
-    method_info: dict[str, Any] = {}
-
-    def apply(x: np.ndarray) -> np.ndarray:
-        w = lf.weight
-        if spec.method == "circular":
-            from .reference import filter_fft
-
-            y, wy = filter_fft(x, pb(x.shape[:4]), w, clamp=spec.clamp, return_weight=True)
-            method_info["method"] = "circular"
-        else:
-            from .planner import filter as gfilter
-
-            y, wy, info = gfilter(
-                x, pb, spec.method, spec.memory_limit, out=out, weight=w, clamp=spec.clamp, taps=spec.taps,
-                backend=spec.backend, device=spec.device, engine=spec.engine, return_weight=True, return_info=True,
-            )
-            method_info.update({k: info[k] for k in ("method", "support")})
-        weights["w"] = wy
-        return y
-
+    opts = dict(clamp=spec.clamp, taps=spec.taps, backend=spec.backend, device=spec.device, engine=spec.engine,
+                return_weight=True, return_info=True)
     t1 = time.perf_counter()
     if spec.backscatter is None:
-        data = apply(lf.data)
+        result, wy, info = filtering.filter(lf, pb, spec.method, spec.memory_limit, out=out, weight_out=weight_out,
+                                            view=view, **opts)
     else:
-        from .backscatter import filter_with_compensation
+        if out is not None or weight_out is not None:
+            raise ParameterError("backscatter compensation holds the result in memory: give no out/weight_out")
+        held: dict[str, Any] = {}
+
+        def apply(x: np.ndarray) -> np.ndarray:
+            y, held["w"], held["info"] = filtering.filter(x, pb, spec.method, spec.memory_limit, weight=lf.weight,
+                                                           **opts)
+            return y
 
         src = LightField(lf.data, lf.weight) if spec.backscatter == "before" else lf.data
         data = filter_with_compensation(src, apply, spec.backscatter, spec.backscatter_sigma)
-        data[weights["w"] <= 0] = 0  # compensation must not revive invalid samples
+        wy, info = held["w"], held["info"]
+        data[wy <= 0] = 0  # compensation must not revive invalid samples
         if spec.clamp:
             data = np.clip(data, 0, 1)
+        result = LightField(data, wy, lf.geometry, lf.meta)
+        if view is not None:
+            result = result.view(*view)
     t_filter = time.perf_counter() - t1
+    invalid = None if wy is None else _arrays.count(wy, lambda a: a <= 0) / wy.size
     record = {
         "spec": spec.to_dict(),
         "passband": pb.to_dict(),
         "tuned": tuned,
-        **method_info,
+        **{k: info[k] for k in ("method", "support")},
         "time_tune_s": t_tune,
         "time_filter_s": t_filter,
         "input_shape": list(lf.shape),
-        "invalid_fraction": float(np.mean(weights["w"] <= 0)),
+        "invalid_fraction": invalid,
     }
-    meta = {**lf.meta, "gpulf_filter": record}
-    return LightField(data, weights["w"], lf.geometry, meta), record
+    if isinstance(result, LightField):
+        result.meta["gpulf_filter"] = record
+    return result, record
 
 
 def _suffix(path: Path) -> str:
@@ -215,9 +215,9 @@ def process(src, dst, spec: FilterSpec, *, view: tuple[int, int] | None = None, 
     """Read ``src``, filter it, write ``dst`` atomically; return the job's record.
 
     ``dst`` by suffix: ``.npz`` the filtered light field with its weight and metadata;
-    ``.npy`` the samples as a memory map (streamed by the hybrid method; weight beside it as
-    ``NAME.weight.npy``); ``.png``/``.tif``/``.tiff`` one view (``view``, default the centre),
-    PNG sRGB-encoded 8-bit, TIFF float32 linear.
+    ``.npy`` the samples as a memory map (streamed by the hybrid method, the filtered weight
+    beside it as ``NAME.weight.npy``); ``.png``/``.tif``/``.tiff`` one view (``view``, default
+    the centre: only that view is filtered), PNG sRGB-encoded 8-bit, TIFF float32 linear.
 
     Every output is checked before any work (:func:`gpulf._atomic.check_outputs`: its folder
     takes files, it is not an input or a file in an input folder). Should the weight of an
@@ -238,8 +238,11 @@ def process(src, dst, spec: FilterSpec, *, view: tuple[int, int] | None = None, 
         _checks.view_index("view", view, lf.views)
     if suf == ".png" and lf.shape[-1] not in (1, 3):
         raise ParameterError(f"a PNG holds 1 or 3 channels, the light field has {lf.shape[-1]}: write .tif or .npz")
-    stream = suf == ".npy" and spec.method == "hybrid" and spec.backscatter is None
-    result, record = run(lf, spec, out=dst if stream else None, name=str(src))
+    image = suf not in (".npz", ".npy")
+    stream = suf == ".npy" and spec.backscatter is None
+    kw = {"out": dst, "weight_out": io.weight_path(dst)} if stream else {}
+    result, record = run(lf, spec, view=(view if view is not None else lf.centre) if image else None,
+                         name=str(src), **kw)
     t1 = time.perf_counter()
     if suf == ".npz":
         io.write(dst, result)
@@ -247,17 +250,16 @@ def process(src, dst, spec: FilterSpec, *, view: tuple[int, int] | None = None, 
         if not stream:
             with io.atomic_npy(dst, result.shape, result.data.dtype) as mm:
                 mm[...] = result.data
-        try:
-            with io.atomic_npy(io.weight_path(dst), result.weight.shape, np.float32) as mm:
-                mm[...] = result.weight
-        except BaseException:
-            # the new samples are in place: without their weight they would be read with an
-            # older weight file, or none; neither half of the pair stays
-            for p in (dst, io.weight_path(dst)):
-                p.unlink(missing_ok=True)
-            raise
+            try:
+                with io.atomic_npy(io.weight_path(dst), result.weight.shape, np.float32) as mm:
+                    mm[...] = result.weight
+            except BaseException:
+                # the new samples are in place: without their weight they would be read with an
+                # older weight file, or none; neither half of the pair stays
+                for p in (dst, io.weight_path(dst)):
+                    p.unlink(missing_ok=True)
+                raise
     else:
-        img = result.view(*(view if view is not None else (None, None)))
-        io.write_image(dst, img[..., 0] if img.shape[-1] == 1 else img)
+        io.write_image(dst, result[..., 0] if result.shape[-1] == 1 else result)
     record.update(time_read_s=t_read, time_write_s=time.perf_counter() - t1, input=str(src), output=str(dst))
     return record

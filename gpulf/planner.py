@@ -1,59 +1,73 @@
-"""The memory planner: peak memory and cost of each filtering method, and a choice among them.
+"""The memory planner: peak memory and time of each filtering method, and a choice among them.
 
-:func:`plan` estimates, for a light field shape and a passband, what each method would need:
+A pure function of shapes, item sizes, the kernel support, the memory limit, the device
+(FFT engine, this machine's measured throughputs) and the output kind: it imports no
+filtering method and runs none. :func:`gpulf.plan` (in :mod:`gpulf.filtering`, the entry)
+measures the throughputs and the kernel support and asks :func:`plan`; :func:`gpulf.filter`
+runs what it chose. The methods (one vocabulary, :data:`METHODS`, used by the API, the CLI,
+the plan and the batch manifest):
 
 - ``frequency``: :func:`gpulf.reference.filter_fft` with ``linear=True`` (the whole light
   field zero-padded to ``S = N + K - 1`` rounded up to fast lengths, one spectrum per
   channel);
 - ``hybrid``: :func:`gpulf.hybrid.filter` at the fastest block that fits (overlap-save over
   (v, u) blocks);
-- ``spatial-slice``: :func:`gpulf.render_slice` (one output view from sparse taps);
-- ``spatial-full``: :func:`gpulf.convolve` (the whole output from sparse taps);
+- ``spatial``: the gather kernels on sparse taps, :func:`gpulf.render_slice` for one output
+  view, :func:`gpulf.convolve` for the whole light field;
+- ``circular``: :func:`gpulf.reference.filter_fft` with ``H`` designed at the light field's
+  size, the MATLAB toolbox's ``LFFilt4DFFT`` (wraps around at the borders: a different
+  filter, so ``auto`` never picks it).
 
-and recommends the fastest one whose peak fits ``memory_limit``. :func:`filter` runs the
-chosen method and refuses, with the numbers, a request that no method can fit, before any
-heavy work: a job is never left for the operating system to kill.
+The first three compute the same filter (the linear convolution with the passband's kernel
+of support ``K``); :func:`plan` recommends the fastest of them whose peak fits
+``memory_limit``, and :meth:`Plan.choose` refuses, with the numbers, a request that nothing
+fits, before any heavy work: a job is never left for the operating system to kill.
 
 Memory is counted from the arrays each method allocates (formulas in each estimator's
 docstring), beyond the input the caller already holds; a memory-mapped input costs only the
-pages a method keeps resident. Cost is counted in floating-point operations (5 n log2 n per
-complex FFT of length n, half that for real ones, 2 per tap and sample for the spatial
-sums) and turned into seconds with throughputs measured once per process on this machine
-(:func:`rates`: the FFT engine on a small transform, the default spatial backend on a small
-slice), so times are estimates at this machine's speed, flops exact counts.
+pages a method keeps resident, a memory-mapped output only a slab of its pages. Time is
+counted in floating-point operations of the transforms (5 n log2 n per complex FFT of
+length n, half that for real ones) and the tap sums (one multiply-add per tap, output
+sample and channel, the weight's included), plus the bytes that the elementwise passes
+move, turned into seconds by this machine's measured :class:`Rates`.
 """
 
 from __future__ import annotations
 
 import functools
 import math
-import os
 import re
-import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 
-from . import _checks, hybrid
+from . import _checks, overlap
 from .errors import ParameterError, ParameterTypeError, ResourceError
 from .fftengine import Engine, get_engine
-from .fir import design as fir_design
-from .fir import kernel_support
 
 __all__ = [
-    "plan", "filter", "Plan", "Estimate", "parse_bytes", "format_bytes", "available_memory",
-    "limit_bytes", "rates", "frequency_footprint", "hybrid_footprint", "hybrid_flops", "best_block",
-    "METHODS",
+    "plan", "Plan", "Estimate", "Rates", "METHODS", "OUTPUTS", "method_name", "parse_bytes", "format_bytes",
+    "available_memory", "limit_bytes", "tap_count", "frequency_footprint", "frequency_seconds",
+    "circular_footprint", "circular_seconds", "hybrid_footprint", "hybrid_flops", "hybrid_seconds",
+    "spatial_footprint", "spatial_seconds", "best_block", "smallest_block",
 ]
 
-METHODS = ("frequency", "hybrid", "spatial-slice", "spatial-full")
+#: The filtering methods, in the order a plan lists them.
+METHODS = ("frequency", "hybrid", "spatial", "circular")
+#: What a filter computes: one output view, or the whole light field.
+OUTPUTS = ("slice", "full")
+#: Spellings of earlier versions, refused with the name to use instead.
+_RENAMED = {"spatial-slice": "spatial", "spatial-full": "spatial", "fft": "frequency", "toolbox": "circular"}
 #: Share of the available physical memory a call may use by default.
 DEFAULT_FRACTION = 0.8
 #: Peak bytes per kernel sample of designing ``H`` and its impulse response (measured with
 #: tracemalloc for every passband kind: 4 for H, 40 for the float64 inverse DFT).
 DESIGN_BYTES = 44
+#: Peak bytes per sample of designing ``H`` alone at the light field's size (the circular
+#: method): H itself and the builders' per-slab temporaries (tracemalloc: 4.0 to 4.6).
+H_BYTES = 5
 #: Peak bytes per kernel sample of designing the kernel and turning it into sorted sparse
 #: taps (np.nonzero's four int64 index arrays, the offsets, the sort; tracemalloc: 168-188).
 TAP_DESIGN_BYTES = 192
@@ -62,10 +76,43 @@ TAP_BYTES = 20
 #: Allowance for the small arrays a run makes besides the big ones (block lists, masks of
 #: reductions, FFT plan caches), bytes.
 SMALL_BYTES = 256 * 1024
+#: Bytes of a page of a memory map.
+PAGE = 4096
+#: The largest allocation glibc's malloc may serve from its heap (its mmap threshold rises
+#: with the blocks freed, up to 32 MiB on 64-bit systems); the heap keeps freed pages, so
+#: intermediates below it stay resident after they are freed.
+HEAP_THRESHOLD = 32 * 2**20
+#: Elementwise passes of the time model (:class:`Rates`, ``stream``), per sample and channel
+#: unless stated, counted from the code and fitted to runs on the development machine
+#: (bench/memory.py prints the estimates beside the measured times).
+FREQUENCY_PASSES = 12.0
+CIRCULAR_PASSES = 16.0
+#: per tile sample and channel
+HYBRID_PASSES = 8.0
+#: per input sample and channel (checks, the contiguous float32 copy)
+SPATIAL_PASSES = 4.0
+#: float32 passes per passband sample of a passband's design
+DESIGN_PASSES = 16.0
+#: complex128 passes per kernel sample and log2 of its size: the impulse response (NumPy's
+#: single-threaded float64 inverse DFT)
+IMPULSE_PASSES = 2.0
+#: 8-byte passes per kernel sample and log2 of its size: the sparse taps (their checks and
+#: sorts, by offset and by magnitude)
+TAP_DESIGN_PASSES = 30.0
 
 _UNITS = {"": 1, "b": 1, "k": 2**10, "m": 2**20, "g": 2**30, "t": 2**40,
           "kb": 10**3, "mb": 10**6, "gb": 10**9, "tb": 10**12,
           "kib": 2**10, "mib": 2**20, "gib": 2**30, "tib": 2**40}
+
+
+def method_name(method: Any, *, auto: bool = True) -> str:
+    """Check a method name (one of :data:`METHODS`, or ``"auto"``) and return it lower-cased;
+    an old spelling is refused with the name that replaced it."""
+    if isinstance(method, str) and method.lower() in _RENAMED:
+        new = _RENAMED[method.lower()]
+        hint = " (the output kind, one view or the whole light field, is the output/view argument)" if new == "spatial" else ""
+        raise ParameterError(f"method {method!r} is now called {new!r}{hint}")
+    return _checks.choice("method", method, (("auto",) if auto else ()) + METHODS)
 
 
 # --------------------------------------------------------------------------------------
@@ -126,70 +173,36 @@ def limit_bytes(value: int | float | str | None = None) -> int:
     return int(DEFAULT_FRACTION * avail)
 
 
+
 # --------------------------------------------------------------------------------------
-# throughput
+# throughput and operation counts
 # --------------------------------------------------------------------------------------
-_RATES: dict[str, float] = {}
+@dataclass(frozen=True)
+class Rates:
+    """This machine's throughputs, measured by :func:`gpulf.filtering.rates`.
 
-
-def _timed(fn: Callable[[], Any], work: float, seconds: float = 0.05) -> float:
-    """``work`` per call over the mean time of ``fn`` (after one warm-up call), per second."""
-    fn()
-    n, t0 = 0, time.perf_counter()
-    while n < 3 or time.perf_counter() - t0 < seconds:
-        fn()
-        n += 1
-    return n * work / (time.perf_counter() - t0)
-
-
-def rates(engine: Engine | str | None = None) -> dict[str, float]:
-    """This machine's measured throughput, flop/s (measured once per process, about 0.2 s).
-
-    ``fft``: a (16, 16, 64, 64) real transform pair through ``engine`` (default scipy on all
-    cores); ``spatial``: :func:`gpulf.render_slice` of a (3, 3, 256, 256, 3) light field with
-    256 taps on the default spatial backend (the first call compiles its kernel), or a NumPy
-    multiply-add if no backend runs.
+    Attributes
+    ----------
+    fft : float
+        Flop/s of the FFT engine's transforms (a mid-size 4D real transform pair).
+    host_fft : float
+        Flop/s of ``scipy.fft`` on the host, all cores (the frequency and circular methods).
+    stream : float
+        Bytes/s that an elementwise NumPy pass moves (read plus write).
+    spatial : float
+        Multiply-adds/s of the spatial kernels on the chosen backend (tap x output sample x
+        channel, the weight channel counted).
+    spatial_gpu : bool
+        Whether that backend's device is a GPU (it launches bigger chunks of views).
     """
-    eng = get_engine(engine)
-    key = repr(eng.describe())
-    if key not in _RATES:
-        F = (16, 16, 64, 64)
-        a = eng.upload(np.random.default_rng(0).random(F, dtype=np.float32))
-        crop = [slice(0, n) for n in F]
-        _RATES[key] = _timed(lambda: eng.download(eng.irfftn(eng.rfftn(a, F), F, crop)), _transform_flops(F))
-    if "spatial" not in _RATES:
-        _RATES["spatial"] = _spatial_rate()
-    return {"fft": _RATES[key], "spatial": _RATES["spatial"]}
+
+    fft: float
+    host_fft: float
+    stream: float
+    spatial: float
+    spatial_gpu: bool = False
 
 
-def _spatial_rate() -> float:
-    from .errors import GpulfError
-
-    rng = np.random.default_rng(1)
-    lf = rng.random((3, 3, 256, 256, 3), dtype=np.float32)
-    try:
-        from .fir import Taps
-        from .ops import render_slice
-
-        grid = np.stack(np.meshgrid(np.arange(-8, 8), np.arange(-8, 8), indexing="ij"), -1).reshape(-1, 2)
-        taps = Taps(np.concatenate([np.zeros_like(grid), grid], axis=1), rng.random(len(grid)))
-        return _timed(lambda: render_slice(lf, taps), 2.0 * len(taps) * 256 * 256 * 4)
-    except (ImportError, GpulfError):
-        x, acc = lf.reshape(-1), np.zeros(lf.size, np.float32)
-        return _timed(lambda: np.add(acc, np.float32(0.5) * x, out=acc), 2.0 * x.size)
-
-
-def _transform_flops(F) -> float:
-    """Flops of a full (unpruned) forward plus inverse real 4D transform of size F."""
-    fh = F[3] // 2 + 1
-    half = math.prod(F[:3]) * fh
-    one = _r2c(math.prod(F[:3]), F[3]) + sum(_c2c(half // F[ax], F[ax]) for ax in range(3))
-    return 2 * one
-
-
-# --------------------------------------------------------------------------------------
-# hybrid cost model (what gpulf.hybrid allocates and computes)
-# --------------------------------------------------------------------------------------
 def _log2(n: int) -> float:
     return math.log2(n) if n > 1 else 0.0
 
@@ -203,6 +216,40 @@ def _r2c(lines: int, n: int) -> float:
     return 2.5 * lines * n * _log2(n)
 
 
+def _transform_flops(F) -> float:
+    """Flops of a full (unpruned) forward plus inverse real 4D transform of size F."""
+    fh = F[3] // 2 + 1
+    half = math.prod(F[:3]) * fh
+    one = _r2c(math.prod(F[:3]), F[3]) + sum(_c2c(half // F[ax], F[ax]) for ax in range(3))
+    return 2 * one
+
+
+def _shape5(shape) -> tuple[int, int, int, int, int]:
+    s = tuple(int(x) for x in shape)
+    return s if len(s) == 5 else (*s, 1)
+
+
+def _double(precision: str) -> bool:
+    """Whether ``precision`` asks for float64 (validated)."""
+    return _checks.choice("precision", precision, ("single", "double")) == "double"
+
+
+def tap_count(taps: int | float | None, support: Sequence[int]) -> int:
+    """Taps the spatial method sums: all of the support (None), a count, or a fraction in (0, 1]."""
+    total = math.prod(support)
+    if taps is None:
+        return total
+    if isinstance(taps, (bool, np.bool_)):
+        raise ParameterTypeError(f"taps must be None, a count or a fraction, got {taps!r}")
+    if isinstance(taps, (int, np.integer)):
+        return min(total, _checks.number("taps", taps, lo=1, integer=True))
+    f = _checks.number("taps", taps, lo=0, lo_open=True, hi=1)
+    return max(1, math.ceil(f * total - 1e-9))
+
+
+# --------------------------------------------------------------------------------------
+# hybrid (gpulf.hybrid) cost model
+# --------------------------------------------------------------------------------------
 def _forward_flops(nt: int, ns: int, lv: int, F) -> float:
     """Pruned forward transform of an (nt, ns, lv, .) tile: u (real, the tile's rows only),
     then v, s, t, each on the rows the previous axes produced."""
@@ -211,48 +258,51 @@ def _forward_flops(nt: int, ns: int, lv: int, F) -> float:
     return _r2c(nt * ns * lv, fu) + _c2c(nt * ns * fh, fv) + _c2c(nt * fv * fh, fs) + _c2c(fs * fv * fh, ft)
 
 
-def _block_flops(nts, lv: int, bv: int, F) -> float:
+def _block_flops(nts, kept, lv: int, bv: int, F) -> float:
     """Flops of one channel of one block (tile of ``lv`` rows, ``bv`` output rows): pruned
-    forward, product, pruned inverse (t, s, v cropped as they go, u real). Affine in lv and
-    bv; the tile's width never enters (it is zero-padded to ``Fu``)."""
+    forward, product, pruned inverse (t, s, v cropped to the ``kept`` views and rows as they
+    go, u real). Affine in lv and bv; the tile's width never enters (it is zero-padded to
+    ``Fu``)."""
     nt, ns = nts
+    kt, ks = kept
     ft, fs, fv, fu = F
     fh = fu // 2 + 1
-    inv = _c2c(fs * fv * fh, ft) + _c2c(nt * fv * fh, fs) + _c2c(nt * ns * fh, fv) + _r2c(nt * ns * bv, fu)
+    inv = _c2c(fs * fv * fh, ft) + _c2c(kt * fv * fh, fs) + _c2c(kt * ks * fh, fv) + _r2c(kt * ks * bv, fu)
     return _forward_flops(nt, ns, lv, F) + inv + 6.0 * ft * fs * fv * fh
 
 
-def _shape5(shape) -> tuple[int, int, int, int, int]:
-    s = tuple(int(x) for x in shape)
-    return s if len(s) == 5 else (*s, 1)
-
-
 @functools.lru_cache(maxsize=4096)
-def _axis_blocks(n: int, b: int, k: int) -> tuple[int, int, int]:
-    """(blocks, summed tile lengths, interior blocks) of one axis; interior tiles are
-    ``b + k - 1`` long, unclipped."""
-    tiles = [(hybrid._tile(b0, b1, n, k), b1 - b0) for b0, b1 in hybrid._blocks(n, b)]
+def _axis_blocks(n: int, b: int, k: int) -> tuple[int, int, int, int]:
+    """(blocks, summed tile lengths, interior blocks, longest tile) of one axis; interior
+    tiles are ``b + k - 1`` long, unclipped."""
+    tiles = [(overlap.tile(b0, b1, n, k), b1 - b0) for b0, b1 in overlap.blocks(n, b)]
     lengths = [e - a for (a, e, _), _ in tiles]
     interior = sum(1 for (a, e, _), m in tiles if e - a == m + k - 1 and m == b)
-    return len(tiles), sum(lengths), interior
+    return len(tiles), sum(lengths), interior, max(lengths)
+
+
+def _block_sizes(shape, support, block, eng):
+    nt, ns, nv, nu, nc = _shape5(shape)
+    bv, bu = min(block[0], nv), min(block[1], nu)
+    return (bv, bu), overlap.fft_shape((nt, ns, nv, nu), support, (bv, bu), eng)
 
 
 def hybrid_flops(shape: Sequence[int], support: Sequence[int], block: Sequence[int],
-                 engine: Engine | str | None = None, *, normalize: bool = True) -> float:
+                 engine: Engine | str | None = None, *, normalize: bool = True, view: bool = False) -> float:
     """Flops of :func:`gpulf.hybrid.filter`: every block (edge tiles are shorter), every
     channel, the weight once for all interior blocks (they share it), and the kernel's
-    forward transform."""
+    forward transform. ``view``: one output view is kept (the inverse is pruned to it)."""
     eng = get_engine(engine)
     nt, ns, nv, nu, nc = _shape5(shape)
     kv, ku = support[2], support[3]
-    bv, bu = min(block[0], nv), min(block[1], nu)
-    F = hybrid.fft_shape(shape, support, (bv, bu), eng)
-    nbv, lsum, intv = _axis_blocks(nv, bv, kv)
-    nbu, _, intu = _axis_blocks(nu, bu, ku)
+    (bv, bu), F = _block_sizes(shape, support, block, eng)
+    nbv, lsum, intv, _ = _axis_blocks(nv, bv, kv)
+    nbu, _, intu, _ = _axis_blocks(nu, bu, ku)
+    kept = (1, 1) if view else (nt, ns)
     # _block_flops is affine in (lv, bv): sum over the grid of blocks in closed form
-    const = _block_flops((nt, ns), 0, 0, F)
-    slope_l = _block_flops((nt, ns), 1, 0, F) - const
-    slope_b = _block_flops((nt, ns), 0, 1, F) - const
+    const = _block_flops((nt, ns), kept, 0, 0, F)
+    slope_l = _block_flops((nt, ns), kept, 1, 0, F) - const
+    slope_b = _block_flops((nt, ns), kept, 0, 1, F) - const
     every = nbv * nbu * const + nbu * (slope_l * lsum + slope_b * nv)
     total = nc * every
     if normalize:
@@ -260,11 +310,6 @@ def hybrid_flops(shape: Sequence[int], support: Sequence[int], block: Sequence[i
         one_inner = const + slope_l * (bv + kv - 1) + slope_b * bv
         total += every - inner * one_inner + (one_inner if inner else 0)
     return total + _forward_flops(support[0], support[1], kv, F)  # + the kernel spectrum
-
-
-@functools.lru_cache(maxsize=4096)
-def _tile_lengths(n: int, b: int, k: int) -> int:
-    return max(e - a for a, e, _ in (hybrid._tile(b0, b1, n, k) for b0, b1 in hybrid._blocks(n, b)))
 
 
 def hybrid_footprint(
@@ -279,7 +324,9 @@ def hybrid_footprint(
     normalize: bool = True,
     return_weight: bool = False,
     output_in_memory: bool = True,
+    weight_in_memory: bool = True,
     input_mapped: bool = False,
+    view: bool = False,
 ) -> dict[str, Any]:
     """Peak memory of :func:`gpulf.hybrid.filter`, from the arrays it allocates (bytes).
 
@@ -290,9 +337,11 @@ def hybrid_footprint(
     engine : the FFT engine; a GPU engine's spectra count in ``device``, not ``host``
     in_itemsize : bytes per input sample (the tile is read in the input's type)
     weighted : a weight is given (one more tile, and a product per channel)
-    output_in_memory : the output is an in-RAM array (counted), not a memmap
-    return_weight : the filtered weight (Nt, Ns, Nv, Nu) is returned, in RAM
+    return_weight : the filtered weight is kept (returned, or part of a LightField result)
+    output_in_memory, weight_in_memory : the output (the kept weight) is an in-RAM array
+        (counted), not a memmap (one slab of its pages counted)
     input_mapped : the input is a memmap (one view slab of its pages is resident at a time)
+    view : one output view is kept (output (Nv, Nu, C), the inverse pruned to that view)
 
     Returns
     -------
@@ -303,63 +352,105 @@ def hybrid_footprint(
     Notes
     -----
     With ``r`` and ``c = 2 r`` the real and complex item sizes, ``T = Nt Ns Lv Lu`` tile
-    samples (``L = B + K - 1``, clipped to the image), ``Bsz = Nt Ns Bv Bu`` block samples,
-    ``X = Ft Fs Fv (Fu/2+1)`` spectrum samples, ``A3 = Nt Fs Fv (Fu/2+1)`` (the forward
-    transform's intermediate before the last axis) and ``R = Nt Ns Bv Fu`` (the inverse's
-    real output), the phases hold:
+    samples (``L = B + K - 1``, clipped to the image), ``Bsz = Nt' Ns' Bv Bu`` kept block
+    samples (``Nt' Ns'`` the kept views: all, or 1), ``X = Ft Fs Fv (Fu/2+1)`` spectrum
+    samples, ``A3 = Nt Fs Fv (Fu/2+1)`` (the forward transform's intermediate before the last
+    axis) and ``R = Nt' Ns' Bv Fu`` (the inverse's real output), the phases hold:
 
     - design: ``44 Kt Ks Kv Ku`` (passband and its float64 inverse DFT), then the kernel
       spectrum's transform;
     - base, from then on: the kernel spectrum ``c X``, the interior blocks' shared filtered
-      weight ``r Bsz``, the outputs if in RAM (``r N C``, ``r N``);
+      weight ``r Bsz`` (if there are interior blocks), and the outputs if in RAM (``r P C``,
+      ``r P``, ``P`` the kept samples) as far as written: their pages become resident block
+      by block, so all but one block's while the last block is computed;
     - colour channels: base + the tile ``T C in`` (+ ``T C r`` converted; weighted: + the
       weight tile ``r T`` and the product ``r T``) + the block sums ``r Bsz C`` + the
       transform's peak, the larger of the forward's last step ``c (A3 + X)`` and the
       inverse's ``c X + r R``;
     - weight channel: base + the block sums + the weight or ones ``r T`` + the transform's peak;
     - normalisation: base + ``r Bsz (2 C + 4) + 2 Bsz``;
+    - the last write: base with all outputs + the block's result ``r Bsz (C + 1)``;
 
     plus, for memmaps, one view slab of mapped pages (``Ns L`` rows of the input, or ``Ns Bv``
-    rows of the output): pages are dropped after each slab.
+    rows of an output): pages are dropped after each slab; plus the heap's slack
+    (:func:`_heap_slack`).
     """
     eng = get_engine(engine)
     rb = 8 if _double(precision) else 4
     cb = 2 * rb
     nt, ns, nv, nu, nc = _shape5(shape)
     kt, ks, kv, ku = support
-    bv, bu = min(block[0], nv), min(block[1], nu)
-    F = hybrid.fft_shape((nt, ns, nv, nu), support, (bv, bu), eng)
+    (bv, bu), F = _block_sizes(shape, support, block, eng)
     ft, fs, fv, fu = F
     fh = fu // 2 + 1
-    lv, lu = _tile_lengths(nv, bv, kv), _tile_lengths(nu, bu, ku)
-    T, Bsz = nt * ns * lv * lu, nt * ns * bv * bu
-    X, A3, R = ft * fs * fv * fh, nt * fs * fv * fh, nt * ns * bv * fu
-    n4 = nt * ns * nv * nu
+    lv, lu = _axis_blocks(nv, bv, kv)[3], _axis_blocks(nu, bu, ku)[3]
+    kept_t, kept_s = (1, 1) if view else (nt, ns)
+    T, Bsz = nt * ns * lv * lu, kept_t * kept_s * bv * bu
+    X, A3, R = ft * fs * fv * fh, nt * fs * fv * fh, kept_t * kept_s * bv * fu
+    P = kept_t * kept_s * nv * nu
     kp = kt * ks * kv * ku
     host_fft = 1 if eng.on_host else 0
+    keep_w = return_weight and normalize
 
     spectra = max(cb * (A3 + X), cb * X + rb * R)
     kernel_fwd = cb * (kt * fs * fv * fh + X)
-    base = host_fft * cb * X + (rb * Bsz if normalize and not weighted else 0)
-    base += (rb * n4 * nc if output_in_memory else 0) + (rb * n4 if return_weight and normalize else 0)
+    interior = _axis_blocks(nv, bv, kv)[2] * _axis_blocks(nu, bu, ku)[2]
+    base = host_fft * cb * X + (rb * Bsz if normalize and not weighted and interior else 0)
+    # the outputs' pages become resident as blocks are written: all but the last block's
+    # while it is computed, all of them once it is written
+    outs = (rb * P * nc if output_in_memory else 0) + (rb * P if keep_w and weight_in_memory else 0)
+    written = outs - outs * Bsz // P
     # read tile (converted when not already in the compute type), the weight tile
     tile = T * nc * in_itemsize + (T * nc * rb if in_itemsize != rb else 0) + (T * rb if weighted else 0)
     sums = rb * Bsz * nc
     on_host = host_fft * spectra
     phases = {
         "design": max(DESIGN_BYTES * kp, rb * kp + host_fft * kernel_fwd),
-        "channels": base + tile + sums + (T * rb if weighted else 0) + on_host,
-        "normalise": base + rb * Bsz * (2 * nc + 4) + 2 * Bsz,
+        "channels": base + written + tile + sums + (T * rb if weighted else 0) + on_host,
+        "normalise": base + written + rb * Bsz * (2 * nc + 4) + 2 * Bsz,
+        "write": base + outs + rb * Bsz * (nc + 1),
     }
     if normalize:  # the colour tile is freed; the weight (or ones) is transformed
-        phases["weight"] = base + sums + T * rb + on_host
+        phases["weight"] = base + written + sums + T * rb + on_host
     # a memmap's pages are dropped after each view slab: one slab is resident at a time
-    page = 4096
-    slabs = [ns * lv * (lu * nc * in_itemsize + page) if input_mapped else 0,
-             ns * bv * (bu * nc * rb + page) if not output_in_memory else 0]
-    host = max(phases.values()) + max(slabs) + SMALL_BYTES
+    # (a row of the slab touches its bytes and a page more, or the whole image row)
+    slabs = [ns * lv * min(nu * nc * in_itemsize, lu * nc * in_itemsize + PAGE) if input_mapped else 0,
+             kept_s * bv * min(nu * nc * rb, bu * nc * rb + PAGE) if not output_in_memory else 0,
+             kept_s * bv * min(nu * rb, bu * rb + PAGE) if keep_w and not weight_in_memory else 0]
+    host = max(phases.values()) + max(slabs) + SMALL_BYTES + host_fft * _heap_slack(
+        [cb * nt * ns * lv * fh, cb * nt * ns * fv * fh, cb * kept_t * kept_s * fv * fh, rb * R, rb * T])
     device = 0 if eng.on_host else cb * X + rb * T + max(spectra, kernel_fwd)
     return {"host": int(host), "device": int(device), "fft_shape": F, "block": (bv, bu), "phases": phases}
+
+
+def _heap_slack(sizes: Sequence[int]) -> int:
+    """Freed heap pages still resident: the two largest of a block's transform
+    intermediates (the real transform along u, the pass along v, the inverse after the s
+    crop, the inverse's real output, a tile) that are small enough for the heap
+    (:data:`HEAP_THRESHOLD`); measured on glibc, where a block's run fragments the heap by
+    about that much."""
+    small = sorted((s for s in sizes if s < HEAP_THRESHOLD), reverse=True)
+    return int(sum(small[:2]))
+
+
+def hybrid_seconds(shape: Sequence[int], support: Sequence[int], block: Sequence[int], rates: Rates,
+                   engine: Engine | str | None = None, *, normalize: bool = True, weighted: bool = False,
+                   in_itemsize: int = 4, view: bool = False, precision: str = "single") -> float:
+    """Time of :func:`gpulf.hybrid.filter`: its flops at ``rates.fft`` plus its elementwise
+    passes at ``rates.stream``: per block the tile read and prepared, each channel's product
+    and copy into the sums, ``HYBRID_PASSES`` passes over the tile samples of all channels in
+    all, and six over the kept samples (normalisation and write); the kernel's design first."""
+    eng = get_engine(engine)
+    rb = 8 if _double(precision) else 4
+    nt, ns, nv, nu, nc = _shape5(shape)
+    (bv, bu), F = _block_sizes(shape, support, block, eng)
+    _, lsum_v, _, _ = _axis_blocks(nv, bv, support[2])
+    _, lsum_u, _, _ = _axis_blocks(nu, bu, support[3])
+    tiles = nt * ns * lsum_v * lsum_u  # tile samples over all blocks
+    kept = nv * nu * (1 if view else nt * ns)
+    moved = tiles * (nc * (in_itemsize + HYBRID_PASSES * rb) + (2 * rb if weighted else 0)) + kept * (nc + 1) * rb * 6
+    flops = hybrid_flops(shape, support, block, eng, normalize=normalize, view=view)
+    return design_seconds(support, rates, kernel=True) + flops / rates.fft + moved / rates.stream
 
 
 def _candidates(n: int, k: int, eng: Engine) -> list[int]:
@@ -399,7 +490,8 @@ def best_block(
             fp = hybrid_footprint(shape, support, (bv, bu), eng, **kw)
             if fp["host"] > limit or (device_limit is not None and fp["device"] > device_limit):
                 continue
-            cost = hybrid_flops(shape, support, (bv, bu), eng, normalize=kw.get("normalize", True))
+            cost = hybrid_flops(shape, support, (bv, bu), eng, normalize=kw.get("normalize", True),
+                                view=kw.get("view", False))
             if cost < best_cost:
                 best, best_cost = (bv, bu), cost
     return best
@@ -413,12 +505,17 @@ def smallest_block(shape, support, engine=None) -> tuple[int, int]:
 
 
 # --------------------------------------------------------------------------------------
-# frequency (gpulf.reference) cost model
+# frequency and circular (gpulf.reference) cost models
 # --------------------------------------------------------------------------------------
-def _reference_size(shape4, support) -> tuple[int, ...]:
-    from .reference import linear_size
-
-    return linear_size(shape4, support)
+def design_seconds(size: Sequence[int], rates: Rates, *, kernel: bool = False) -> float:
+    """Time to build a passband of ``size`` samples (``DESIGN_PASSES`` passes of float32 at
+    ``rates.stream``) and, with ``kernel``, its float64 impulse response (``IMPULSE_PASSES``
+    complex128 passes times ``log2`` of the size)."""
+    n = math.prod(size)
+    t = DESIGN_PASSES * 4 * n / rates.stream
+    if kernel:
+        t += IMPULSE_PASSES * 16 * n * _log2(n) / rates.stream
+    return t
 
 
 def frequency_footprint(
@@ -432,7 +529,7 @@ def frequency_footprint(
 ) -> dict[str, Any]:
     """Peak memory of ``reference.filter_fft(lf, builder(K), linear=True)`` (bytes).
 
-    The light field is zero-padded to ``S = reference.linear_size(N, K)`` per axis. With ``r``
+    The light field is zero-padded to ``S = overlap.linear_size(N, K)`` per axis. With ``r``
     and ``c = 2 r`` the item sizes, ``S' = S_t S_s S_v (S_u/2+1)`` spectrum samples, ``N``
     samples per channel, ``C`` channels and ``K`` kernel samples, the phases hold:
 
@@ -448,11 +545,12 @@ def frequency_footprint(
       returned weight (twice, through ``astype``), ``r N`` each, and two boolean masks ``2 N``.
 
     ``input_bytes`` (a memory-mapped input, read whole: its pages stay resident) is added.
+    The output (and weight) are in RAM whatever ``out`` is: a memmap target gets a copy.
     """
     rb = 8 if _double(precision) else 4
     cb = 2 * rb
     nt, ns, nv, nu, nc = _shape5(shape)
-    S = _reference_size((nt, ns, nv, nu), support)
+    S = overlap.linear_size((nt, ns, nv, nu), support)
     s_real = math.prod(S)
     s_half = math.prod(S[:3]) * (S[3] // 2 + 1)
     n4 = nt * ns * nv * nu
@@ -472,30 +570,77 @@ def frequency_footprint(
     return {"host": int(host), "device": 0, "fft_shape": S, "phases": phases}
 
 
-def frequency_flops(shape, support, *, normalize: bool = True) -> float:
-    """Flops of the frequency method: a full forward and inverse transform of size ``S`` and a
-    product per channel (and the weight), plus the kernel's forward transform."""
-    nt, ns, nv, nu, nc = _shape5(shape)
-    S = _reference_size((nt, ns, nv, nu), support)
+def _fft_method_seconds(S, n4: int, nc: int, rates: Rates, *, normalize: bool, kernel: bool, rb: int,
+                        passes: float) -> float:
+    """A whole-light-field FFT method: per channel (and the weight) a transform pair of size
+    ``S`` and a product, the kernel's own transform if any, and ``passes`` elementwise passes
+    over the samples of every channel."""
     one = _transform_flops(S)
-    return (nc + normalize) * (one + 6.0 * math.prod(S[:3]) * (S[3] // 2 + 1)) + one / 2
+    flops = (nc + normalize) * (one + 6.0 * math.prod(S[:3]) * (S[3] // 2 + 1)) + (one / 2 if kernel else 0)
+    return flops / rates.host_fft + passes * rb * n4 * (nc + normalize) / rates.stream
+
+
+def frequency_seconds(shape: Sequence[int], support: Sequence[int], rates: Rates, *, normalize: bool = True,
+                      precision: str = "single") -> float:
+    """Time of the frequency method: its transforms at ``rates.host_fft`` and its
+    elementwise passes (``FREQUENCY_PASSES`` per sample and channel) at ``rates.stream``."""
+    nt, ns, nv, nu, nc = _shape5(shape)
+    S = overlap.linear_size((nt, ns, nv, nu), support)
+    return design_seconds(support, rates, kernel=True) + _fft_method_seconds(
+        S, nt * ns * nv * nu, nc, rates, normalize=normalize, kernel=True, rb=8 if _double(precision) else 4,
+        passes=FREQUENCY_PASSES)
+
+
+def circular_footprint(shape: Sequence[int], *, precision: str = "single", weighted: bool = False,
+                       normalize: bool = True, input_bytes: int = 0) -> dict[str, Any]:
+    """Peak memory of ``reference.filter_fft(lf, builder(N))`` (circular; bytes).
+
+    With ``N`` samples per channel, ``C`` channels, ``r`` the real item size and
+    ``N' = Nt Ns Nv (Nu/2+1)`` half-spectrum samples:
+
+    - design: ``H_BYTES N`` (H at the light field's size, float32, and the builders' slabs);
+    - base, from then on: H ``4 N``, its half spectrum ``r N'``, the channel sums ``r N C``;
+    - per channel: base + the spectrum ``2 r N'`` + pocketfft's C2R temporary ``2 r N'`` +
+      the inverse ``r N`` (weighted: + the product ``w lf``, ``r N``);
+    - the weight channel: the same, with its source (``r N`` ones, unless weighted);
+    - normalisation: base + the filtered weight, the ones, the divisor, the result ``r N C``,
+      the returned weight (twice, through ``astype``), ``r N`` each, and a mask ``N`` (with a
+      weight: the same peak, measured with tracemalloc).
+
+    ``input_bytes`` (a memory-mapped input, read whole) is added.
+    """
+    rb = 8 if _double(precision) else 4
+    nt, ns, nv, nu, nc = _shape5(shape)
+    n4 = nt * ns * nv * nu
+    half = nt * ns * nv * (nu // 2 + 1)
+    base = 4 * n4 + rb * half + rb * n4 * nc
+    spectra = 4 * rb * half + rb * n4
+    ones = rb * n4  # the ones, or (weighted) the same peak through the product's temporaries
+    phases = {
+        "design": H_BYTES * n4,
+        "half spectrum": 4 * n4 + rb * n4 + 2 * rb * half,
+        "channels": base + spectra + (rb * n4 if weighted else 0),
+    }
+    if normalize:
+        phases["weight"] = base + spectra + ones
+        phases["normalise"] = base + ones + rb * n4 * (nc + 4) + n4
+    host = max(phases.values()) + input_bytes
+    return {"host": int(host), "device": 0, "fft_shape": (nt, ns, nv, nu), "phases": phases}
+
+
+def circular_seconds(shape: Sequence[int], rates: Rates, *, normalize: bool = True,
+                     precision: str = "single") -> float:
+    """Time of the circular method: the design of H, a transform pair per channel (and the
+    weight) at ``rates.host_fft``, ``CIRCULAR_PASSES`` elementwise passes at ``rates.stream``."""
+    nt, ns, nv, nu, nc = _shape5(shape)
+    n4 = nt * ns * nv * nu
+    return design_seconds((nt, ns, nv, nu), rates) + _fft_method_seconds((nt, ns, nv, nu), n4, nc, rates, normalize=normalize, kernel=False,
+                                        rb=8 if _double(precision) else 4, passes=CIRCULAR_PASSES)
 
 
 # --------------------------------------------------------------------------------------
 # spatial (gpulf.ops) cost model
 # --------------------------------------------------------------------------------------
-def _tap_count(taps, support) -> int:
-    total = math.prod(support)
-    if taps is None:
-        return total
-    if isinstance(taps, (bool, np.bool_)):
-        raise ParameterTypeError(f"taps must be None, a count or a fraction, got {taps!r}")
-    if isinstance(taps, (int, np.integer)):
-        return min(total, _checks.number("taps", taps, lo=1, integer=True))
-    f = _checks.number("taps", taps, lo=0, lo_open=True, hi=1)
-    return max(1, math.ceil(f * total - 1e-9))
-
-
 #: Taps per kernel launch that the OpenCL minimum constant buffer (64 KiB) holds; past one
 #: launch the kernels keep Kahan compensations, a second buffer of sums.
 _TAPS_PER_LAUNCH = (64 * 1024 - 1024) // TAP_BYTES
@@ -504,30 +649,33 @@ _TAPS_PER_LAUNCH = (64 * 1024 - 1024) // TAP_BYTES
 BACKEND_BYTES = 40 * 2**20
 
 
-def spatial_footprint(shape, support, taps: int, *, output: str, precision: str = "single",
+def spatial_footprint(shape, support, taps: int, *, output: str, views_per_chunk: int, precision: str = "single",
                       normalize: bool = True, return_weight: bool = False, weighted: bool = False,
                       input_bytes: int = 0) -> dict[str, Any]:
-    """Peak memory of the spatial methods (:mod:`gpulf.ops`, OpenCL backend; bytes).
+    """Peak memory of the spatial method (:mod:`gpulf.ops`, OpenCL backend; bytes).
+
+    ``output`` is ``"slice"`` (:func:`gpulf.render_slice`) or ``"full"``
+    (:func:`gpulf.convolve`); ``views_per_chunk`` is the output views per kernel launch (the
+    backend's chunking, :func:`gpulf.backends.base.view_chunks`, which the entry passes).
 
     - design: ``192 K`` (``K`` support samples): the kernel and its sorted sparse taps,
       ``20`` bytes per tap kept;
     - checks: the input's finiteness mask, one byte per sample (and per weight sample);
-    - run: per chunk of ``V`` views (``gpulf.backends.base.view_chunks``) the sums
-      ``4 V Nv Nu (C + 1)`` on the device (host memory on a CPU device) and their host copy
-      (and compensations when the taps take more than one launch); the output ``O = r P C``
-      (``P`` output pixels: ``Nv Nu`` for a slice, ``N`` for the whole light field) is
-      zero-filled lazily, so its pages count as chunks are written. The peak is the larger
-      of a chunk's normalisation (``V Nv Nu (1 + r (C + 3))``, with the output written so far
-      and the previous chunk's result ``r V Nv Nu (C + 1)`` still held) and the last chunk's
-      copy into the output (``O + r V Nv Nu (C + 1)``);
-    - plus ``BACKEND_BYTES`` (the OpenCL program build) from the start.
+    - run: per chunk of ``V`` views the sums ``4 V Nv Nu (C + 1)`` on the device (host
+      memory on a CPU device) and their host copy (and compensations when the taps take more
+      than one launch); the output ``O = r P C`` (``P`` output pixels: ``Nv Nu`` for a slice,
+      ``N`` for the whole light field) is zero-filled lazily, so its pages count as chunks
+      are written. The peak is the larger of a chunk's normalisation
+      (``V Nv Nu (1 + r (C + 3))``, with the output written so far and the previous chunk's
+      result ``r V Nv Nu (C + 1)`` still held) and the last chunk's copy into the output
+      (``O + r V Nv Nu (C + 1)``);
+    - plus ``BACKEND_BYTES`` (the OpenCL program build) from the start, and ``input_bytes``
+      (the pages of a memory-mapped input the method reads).
     """
-    from .backends.base import view_chunks
-
     rb = 8 if _double(precision) else 4
     nt, ns, nv, nu, nc = _shape5(shape)
     views = 1 if output == "slice" else nt * ns
-    v = max(b - a for a, b in view_chunks(0, views, nv * nu, max(1, taps) * (nc + 1)))
+    v = max(1, min(int(views_per_chunk), views))
     chunk = v * nv * nu
     sums = 4 * chunk * (nc + 1) * (2 if taps <= _TAPS_PER_LAUNCH else 3)
     out = rb * views * nv * nu * (nc + (1 if return_weight and normalize else 0))
@@ -541,6 +689,33 @@ def spatial_footprint(shape, support, taps: int, *, output: str, precision: str 
     }
     host = max(phases.values()) + input_bytes
     return {"host": int(host), "device": 0, "taps": taps, "views_per_chunk": v, "phases": phases}
+
+
+def spatial_seconds(shape, support, taps: int, rates: Rates, *, output: str, weighted: bool = False,
+                    in_itemsize: int = 4) -> float:
+    """Time of the spatial method: the design of its taps (the kernel, then the checks and
+    sorts of its ``K`` samples: ``TAP_DESIGN_PASSES`` passes of 8 bytes times ``log2 K``),
+    the tap sums at ``rates.spatial`` and the input's checks and preparation
+    (``SPATIAL_PASSES`` passes over it) at ``rates.stream``.
+
+    One view (the centre) sums only the taps that land on a camera of the grid: of the whole
+    kernel, ``Kt`` views tall, ``u = (Nt / Kt) (Ns / Ks)`` of them (``Kt >= 2 Nt - 1``); the
+    largest taps crowd near offset 0, so of a kept fraction ``f`` about ``u ** (f ** 0.25)``
+    (fitted to the hyperfan: 0.55 of 5 % of the taps on a 9x9 grid, where ``u = 0.28``). The
+    whole light field sums every tap at every view (each is tested against the grid).
+    """
+    nt, ns, nv, nu, nc = _shape5(shape)
+    views = 1 if output == "slice" else nt * ns
+    if output == "slice":
+        u = min(1.0, nt / support[0]) * min(1.0, ns / support[1])
+        in_view = u ** ((taps / math.prod(support)) ** 0.25)
+    else:
+        in_view = 1.0
+    mads = taps * in_view * views * nv * nu * (nc + 1)
+    moved = nt * ns * nv * nu * (nc * (in_itemsize + SPATIAL_PASSES * 4) + (8 if weighted else 0))
+    kp = math.prod(support)
+    design = design_seconds(support, rates, kernel=True) + TAP_DESIGN_PASSES * 8 * kp * _log2(kp) / rates.stream
+    return design + mads / rates.spatial + moved / rates.stream
 
 
 # --------------------------------------------------------------------------------------
@@ -557,15 +732,18 @@ class Estimate:
     memory : int
         Peak host memory, bytes, beyond the input the caller holds.
     flops : float
-        Floating-point operations.
+        Floating-point operations of the transforms or tap sums.
     seconds : float
-        ``flops`` over this machine's measured throughput (:func:`rates`).
+        The estimated time at this machine's measured :class:`Rates`.
     fits : bool
-        ``memory <= limit`` (and the device memory fits, for GPU engines).
+        ``memory <= limit`` (and the device memory fits, for GPU engines), and the method
+        can compute what was asked (precision, normalisation).
     params : dict
         What the estimate assumed: block, FFT size, taps...
     device_memory : int
         Peak GPU memory, bytes (0 for host engines).
+    candidate : bool
+        Whether ``auto`` may pick it: False for ``circular`` (a different filter).
     """
 
     method: str
@@ -575,6 +753,7 @@ class Estimate:
     fits: bool
     params: dict = field(default_factory=dict)
     device_memory: int = 0
+    candidate: bool = True
 
 
 @dataclass
@@ -588,26 +767,29 @@ class Plan:
     estimates: list[Estimate]
     recommended: str | None
     engine: str = "scipy"
+    output_in_memory: bool = True
 
     def __getitem__(self, method: str) -> Estimate:
+        name = method_name(method, auto=False)
         for e in self.estimates:
-            if e.method == method:
+            if e.method == name:
                 return e
         raise KeyError(method)
 
     def choose(self, method: str = "auto") -> Estimate:
-        """The estimate to run: the recommended one for ``"auto"``; ``"spatial"`` means the
-        spatial method for this output. Refuses (:class:`~gpulf.errors.ResourceError`, with the
-        table) a method, or any method for ``"auto"``, that does not fit."""
+        """The estimate to run: the recommended one for ``"auto"``. Refuses
+        (:class:`~gpulf.errors.ResourceError`, with the table) a method, or any method for
+        ``"auto"``, that does not fit, and (:class:`~gpulf.errors.ParameterError`) one that
+        cannot compute what was asked."""
+        method = method_name(method)
         if method == "auto":
             if self.recommended is None:
                 raise ResourceError(
                     f"no method fits memory_limit={format_bytes(self.memory_limit)} for a light field of "
-                    f"shape {self.shape} (kernel support {self.support}):\n{self.table()}"
+                    f"shape {self.shape} (kernel support {self.support}, output {self.output}, "
+                    f"{'in memory' if self.output_in_memory else 'to a memmap'}):\n{self.table()}"
                 )
             return self[self.recommended]
-        if method == "spatial":
-            method = "spatial-slice" if self.output == "slice" else "spatial-full"
         est = self[method]
         if est.params.get("normalize") == "always":
             raise ParameterError(f"method {method!r} always normalises; use normalize=True or an FFT method")
@@ -626,6 +808,8 @@ class Plan:
                 "| --- | ---: | :---: | ---: | ---: | --- |"]
         for e in self.estimates:
             mark = ("**yes** (recommended)" if e.method == self.recommended else "yes") if e.fits else "no"
+            if e.fits and not e.candidate:
+                mark += " (not for auto: wraps at the borders)"
             mem = format_bytes(e.memory) + (f" + {format_bytes(e.device_memory)} GPU" if e.device_memory else "")
             par = ", ".join(f"{k}={_fmt(v)}" for k, v in e.params.items())
             rows.append(f"| {e.method} | {mem} | {mark} | {e.flops / 1e9:.1f} | {e.seconds:.3g} | {par} |")
@@ -641,243 +825,116 @@ def _fmt(v) -> str:
     return str(v)
 
 
-def _double(precision: str) -> bool:
-    """Whether ``precision`` asks for float64 (validated)."""
-    return _checks.choice("precision", precision, ("single", "double")) == "double"
-
-
-def _shape_of(lf_shape) -> tuple[tuple[int, ...], int, bool]:
-    """(5D shape, input itemsize, is a memmap) from an array or a shape."""
-    if hasattr(lf_shape, "shape") and hasattr(lf_shape, "dtype"):
-        shape, itemsize = tuple(lf_shape.shape), np.dtype(lf_shape.dtype).itemsize
-        mapped = isinstance(lf_shape, np.memmap)
-    else:
-        shape, itemsize, mapped = lf_shape, 4, False
-    try:
-        n = len(shape)
-    except TypeError:
-        raise ParameterTypeError(f"lf_shape must be an array or a shape of 4 or 5 ints, got {lf_shape!r}") from None
-    if n not in (4, 5):
-        raise ParameterError(f"lf_shape must have 4 (t, s, v, u) or 5 (t, s, v, u, c) entries, got {n}: {shape}")
-    return _shape5(_checks.shape("lf_shape", shape, n)), itemsize, mapped
-
-
 def plan(
-    lf_shape,
-    filter: Callable[[tuple[int, ...]], np.ndarray] | None = None,
-    output: str = "slice",
+    shape: Sequence[int],
+    support: Sequence[int],
+    output: str = "full",
     memory_limit: int | str | None = None,
     taps: int | float | None = None,
     *,
-    support: Sequence[int] | None = None,
+    rates: Rates,
     engine: Engine | str | None = None,
     precision: str = "single",
+    in_itemsize: int = 4,
+    input_mapped: bool = False,
     weighted: bool = False,
     normalize: bool = True,
     return_weight: bool = False,
     output_in_memory: bool = True,
-    input_mapped: bool | None = None,
+    weight_in_memory: bool = True,
+    views_per_chunk: int = 1,
 ) -> Plan:
-    """Estimate peak memory and cost of each method, and recommend one that fits.
+    """Estimate peak memory and time of each method, and recommend one that fits.
 
     Parameters
     ----------
-    lf_shape : array or (Nt, Ns, Nv, Nu[, C])
-        The light field (a memmap counts as mapped) or its shape (float32 assumed).
-    filter : callable ``shape -> H``
-        The passband (:class:`gpulf.design.Passband`); needed unless ``support`` is given.
+    shape : (Nt, Ns, Nv, Nu[, C])
+        The light field's shape.
+    support : (Kt, Ks, Kv, Ku)
+        Kernel support of the linear methods (:func:`gpulf.fir.kernel_support`).
     output : {"slice", "full"}
-        One output view (spatial-slice is then a candidate) or the whole light field.
+        One output view or the whole light field.
     memory_limit : int or str, optional
         Bytes or ``"2GiB"``; default 80 % of the available physical memory.
     taps : None, int or float, optional
-        Spatial methods: all taps of the support (None), a count, or a fraction in (0, 1].
-    support : (Kt, Ks, Kv, Ku), optional
-        Kernel support; default :func:`gpulf.fir.kernel_support`.
-    engine : FFT engine for the hybrid method (GPU engines: spectra counted on the device).
+        Spatial method: all taps of the support (None), a count, or a fraction in (0, 1].
+    rates : Rates
+        This machine's throughputs (:func:`gpulf.filtering.rates` measures them).
+    engine : FFT engine of the hybrid method (GPU engines: spectra counted on the device;
+        the frequency method is then the hybrid's single block on the device).
+    in_itemsize : bytes per input sample; input_mapped : the input is a memmap.
     weighted : a weight array will be given (or the light field has non-finite samples).
-    output_in_memory : the full output is an in-RAM array (False: written to a memmap;
-        only the hybrid streams into one, the other methods still hold it in RAM).
-    input_mapped : the input is a memmap (default: whether ``lf_shape`` is one).
+    return_weight : the filtered weight is kept (returned, or part of a LightField result).
+    output_in_memory, weight_in_memory : the output (the kept weight) is an in-RAM array,
+        not written to a memmap. Only the hybrid streams into a memmap; the other methods
+        compute in RAM, then copy.
+    views_per_chunk : output views per launch of the spatial kernels (the backend's
+        chunking of this job).
 
     Returns
     -------
     Plan
-        ``plan.table()`` prints it; ``plan.recommended`` is the fastest method that fits
+        ``plan.table()`` prints it; ``plan.recommended`` is the fastest candidate that fits
         (None if none does); ``plan.choose()`` raises :class:`~gpulf.errors.ResourceError`.
     """
-    shape, itemsize, mapped = _shape_of(lf_shape)
-    if input_mapped is not None:
-        mapped = _checks.boolean("input_mapped", input_mapped)
-    output = _checks.choice("output", output, ("slice", "full"))
+    if len(shape) not in (4, 5):
+        raise ParameterError(f"shape must have 4 (t, s, v, u) or 5 (t, s, v, u, c) entries, got {len(shape)}: {shape}")
+    shape = _shape5(_checks.shape("shape", shape, len(shape)))
+    K = _checks.shape("support", support, 4)
+    output = _checks.choice("output", output, OUTPUTS)
     limit = limit_bytes(memory_limit)
     eng = get_engine(engine)
-    if support is None:
-        if not callable(filter):
-            raise ParameterTypeError("plan() needs filter (a passband builder) or support=")
-        K = kernel_support(filter, shape[:2])
-    else:
-        K = _checks.shape("support", support, 4)
-    ntaps = _tap_count(taps, K)
+    ntaps = tap_count(taps, K)
     nt, ns, nv, nu, nc = shape
-    n4 = nt * ns * nv * nu
-    in_bytes = n4 * nc * itemsize if mapped else 0
-    rate = rates(eng if eng.on_host else None)
-    fast = rates(eng)["fft"]
+    view = output == "slice"
+    in_bytes = nt * ns * nv * nu * nc * in_itemsize if input_mapped else 0
     dev = eng.memory()
     dev_limit = None if dev is None else int(0.9 * dev[0])
     kw = dict(precision=precision, normalize=normalize)
+    hkw = dict(weighted=weighted, return_weight=return_weight, output_in_memory=output_in_memory,
+               weight_in_memory=weight_in_memory, in_itemsize=in_itemsize, input_mapped=input_mapped, view=view, **kw)
+    tkw = dict(normalize=normalize, weighted=weighted, in_itemsize=in_itemsize, view=view, precision=precision)
     est = []
 
     if eng.on_host:
         fq = frequency_footprint(shape, K, weighted=weighted, input_bytes=in_bytes, **kw)
-        fl = frequency_flops(shape, K, normalize=normalize)
-        est.append(Estimate("frequency", fq["host"], fl, fl / rate["fft"], fq["host"] <= limit,
-                            {"fft_shape": fq["fft_shape"]}))
+        fl = (nc + normalize + 0.5) * _transform_flops(fq["fft_shape"])
+        est.append(Estimate("frequency", fq["host"], fl, frequency_seconds(shape, K, rates, **kw),
+                            fq["host"] <= limit, {"fft_shape": fq["fft_shape"]}))
     else:  # on a GPU engine the frequency method is the hybrid's single block
-        one = hybrid_footprint(shape, K, (nv, nu), eng, weighted=weighted, return_weight=return_weight,
-                               output_in_memory=output_in_memory, in_itemsize=itemsize, input_mapped=mapped, **kw)
-        fl = hybrid_flops(shape, K, (nv, nu), eng, normalize=normalize)
+        one = hybrid_footprint(shape, K, (nv, nu), eng, **hkw)
+        fl = hybrid_flops(shape, K, (nv, nu), eng, normalize=normalize, view=view)
         fits = one["host"] <= limit and (dev_limit is None or one["device"] <= dev_limit)
-        est.append(Estimate("frequency", one["host"], fl, fl / fast, fits,
+        est.append(Estimate("frequency", one["host"], fl, hybrid_seconds(shape, K, (nv, nu), rates, eng, **tkw), fits,
                             {"fft_shape": one["fft_shape"], "engine": eng.name}, one["device"]))
 
-    hkw = dict(weighted=weighted, return_weight=return_weight, output_in_memory=output_in_memory,
-               in_itemsize=itemsize, input_mapped=mapped, **kw)
     blk = best_block(shape, K, limit, eng, device_limit=dev_limit, **hkw)
     fits = blk is not None
     if blk is None:
         blk = smallest_block(shape, K, eng)
     hf = hybrid_footprint(shape, K, blk, eng, **hkw)
-    hfl = hybrid_flops(shape, K, blk, eng, normalize=normalize)
-    est.append(Estimate("hybrid", hf["host"], hfl, hfl / fast, fits,
+    est.append(Estimate("hybrid", hf["host"], hybrid_flops(shape, K, blk, eng, normalize=normalize, view=view),
+                        hybrid_seconds(shape, K, blk, rates, eng, **tkw), fits,
                         {"block": hf["block"], "fft_shape": hf["fft_shape"], "engine": eng.name}, hf["device"]))
 
-    chans = nc + (1 if normalize else 0)
-    kw["return_weight"] = return_weight
-    if output == "slice":
-        sp = spatial_footprint(shape, K, ntaps, output="slice", input_bytes=in_bytes, weighted=weighted, **kw)
-        fl = 2.0 * ntaps * nv * nu * chans
-        est.append(Estimate("spatial-slice", sp["host"], fl, fl / rate["spatial"], sp["host"] <= limit,
-                            {"taps": ntaps}))
-    sp = spatial_footprint(shape, K, ntaps, output="full", input_bytes=in_bytes, weighted=weighted, **kw)
-    fl = 2.0 * ntaps * n4 * chans
-    est.append(Estimate("spatial-full", sp["host"], fl, fl / rate["spatial"], sp["host"] <= limit, {"taps": ntaps}))
-
+    sp = spatial_footprint(shape, K, ntaps, output=output, views_per_chunk=views_per_chunk, input_bytes=in_bytes,
+                           weighted=weighted, return_weight=return_weight, **kw)
+    views = 1 if view else nt * ns
+    est.append(Estimate("spatial", sp["host"], 2.0 * ntaps * views * nv * nu * (nc + 1),
+                        spatial_seconds(shape, K, ntaps, rates, output=output, weighted=weighted,
+                                        in_itemsize=in_itemsize),
+                        sp["host"] <= limit, {"taps": ntaps, "output": output, "views_per_chunk": sp["views_per_chunk"]}))
     # the spatial kernels always normalise and compute in float32
     unsupported = ("normalize", "always") if not normalize else ("precision", "single") if _double(precision) else None
     if unsupported:
-        for e in est:
-            if e.method.startswith("spatial"):
-                e.fits = False
-                e.params[unsupported[0]] = unsupported[1]
-    fitting = [e for e in est if e.fits]
+        est[-1].fits = False
+        est[-1].params[unsupported[0]] = unsupported[1]
+
+    cf = circular_footprint(shape, weighted=weighted, input_bytes=in_bytes, **kw)
+    est.append(Estimate("circular", cf["host"], (nc + normalize) * _transform_flops(shape[:4]),
+                        circular_seconds(shape, rates, **kw), cf["host"] <= limit, {"fft_shape": shape[:4]},
+                        candidate=False))
+
+    fitting = [e for e in est if e.fits and e.candidate]
     rec = min(fitting, key=lambda e: e.seconds).method if fitting else None
-    return Plan(shape, tuple(K), output, limit, est, rec, eng.name)
-
-
-# --------------------------------------------------------------------------------------
-# running the chosen method
-# --------------------------------------------------------------------------------------
-def taps_for(builder, support: Sequence[int], taps: int | float | None = None):
-    """Sparse taps of the filter's kernel (:func:`gpulf.fir.design` at ``support``), the
-    largest ``taps`` of them (count or fraction)."""
-    t = fir_design(builder, support=support)
-    n = _tap_count(taps, support)
-    return t if n >= len(t) else t.keep(count=n)
-
-
-def filter(
-    lf,
-    filter: Callable[[tuple[int, ...]], np.ndarray],
-    method: str = "auto",
-    memory_limit: int | str | None = None,
-    *,
-    out=None,
-    weight=None,
-    normalize: bool = True,
-    clamp: bool = True,
-    support: Sequence[int] | None = None,
-    taps: int | float | None = None,
-    block: int | Sequence[int] | None = None,
-    engine: Engine | str | None = None,
-    precision: str = "single",
-    min_weight: float = _checks.MIN_WEIGHT,
-    return_weight: bool = False,
-    return_info: bool = False,
-    backend: str | None = None,
-    device: str | int | None = None,
-):
-    """Filter a light field by a passband with the method that fits in memory.
-
-    All methods compute the same filter — the linear convolution with the passband's
-    impulse response at support ``K`` (``reference.filter_fft(lf, filter(K), linear=True)``)
-    — normalised by the filtered weight; the spatial method may keep only the largest taps.
-
-    Parameters
-    ----------
-    lf : array_like or numpy.memmap, (Nt, Ns, Nv, Nu, C) or (Nt, Ns, Nv, Nu)
-    filter : callable ``shape -> H``
-        A :class:`gpulf.design.Passband`, e.g. ``passband("hyperfan", slope1=0, slope2=2, bw=0.035)``.
-    method : {"auto", "frequency", "hybrid", "spatial"}
-        ``auto``: the fastest that fits (:func:`plan`). ``frequency`` runs
-        :func:`gpulf.reference.filter_fft` (on a GPU engine: the single-block transform on the
-        device); ``hybrid`` :func:`gpulf.hybrid.filter`; ``spatial`` :func:`gpulf.convolve`.
-    memory_limit : int or str, optional
-        Bytes or ``"2GiB"``; default 80 % of the available physical memory. A method that does
-        not fit is refused (:class:`~gpulf.errors.ResourceError`) before any work.
-    out : None, ndarray, numpy.memmap or ``.npy`` path
-        Destination (a path is written atomically). Only the hybrid streams into it; the
-        other methods compute in RAM and then copy.
-    taps : None, int or float
-        Spatial method: all taps (None), a count, or a fraction of the support's samples.
-    block, engine : hybrid (and GPU frequency) options, see :func:`gpulf.hybrid.filter`.
-    weight, normalize, clamp, support, precision, min_weight, return_weight :
-        As for :func:`gpulf.hybrid.filter`. The spatial kernels always normalise and sum in
-        float32: ``normalize=False`` or ``precision="double"`` runs an FFT method (an explicit
-        ``method="spatial"`` is then refused with a ValueError).
-    return_info : bool
-        Also return a dict: the method run, its estimate, the plan's table.
-    backend, device : spatial method: the kernel backend and device (:func:`gpulf.backends.get`).
-
-    Returns
-    -------
-    out, [weight], [info]
-    """
-    src, _ = hybrid._source(lf)
-    method = _checks.choice("method", method, ("auto", "frequency", "hybrid", "spatial"))
-    if not callable(filter):
-        raise ParameterTypeError(f"filter must be a callable shape -> H (a Passband), got {type(filter).__name__}")
-    eng = get_engine(engine)
-    limit = limit_bytes(memory_limit)
-    K = kernel_support(filter, src.shape[:2]) if support is None else _checks.shape("support", support, 4)
-    in_ram_out = out is None or (isinstance(out, np.ndarray) and not isinstance(out, np.memmap))
-    p = plan(src, filter, "full", limit, taps, support=K, engine=eng, precision=precision,
-             weighted=weight is not None, normalize=normalize, return_weight=return_weight,
-             output_in_memory=in_ram_out)
-    est = p.choose(method)
-    common = dict(weight=weight, normalize=normalize, clamp=clamp, min_weight=min_weight, return_weight=True)
-    if est.method == "hybrid" or (est.method == "frequency" and not eng.on_host):
-        blk = src.shape[2:4] if est.method == "frequency" else (est.params["block"] if block is None else block)
-        res, wres = hybrid.filter(lf, filter, blk, limit, out, support=K, engine=eng, precision=precision, **common)
-    else:
-        if est.method == "frequency":
-            from .reference import filter_fft
-
-            res, wres = filter_fft(lf, filter(tuple(K)), linear=True, precision=precision,
-                                   workers=os.cpu_count(), **common)
-        else:
-            from .ops import convolve
-
-            common.pop("normalize")  # the spatial kernels always normalise (plan() knows)
-            res, wres = convolve(lf, taps_for(filter, K, taps), backend=backend, device=device, **common)
-        if out is not None:
-            res = _store(res, out)
-    info = {"method": est.method, "estimate": asdict(est), "plan": p.table(), "support": tuple(K)}
-    extra = ((wres,) if return_weight else ()) + ((info,) if return_info else ())
-    return (res, *extra) if extra else res
-
-
-def _store(res: np.ndarray, out):
-    """Copy an in-RAM result into ``out`` (array, memmap or atomic .npy path), slab by slab."""
-    return hybrid.write_output(out, res.shape, res.dtype, lambda dst: hybrid.write_all(dst, res))
+    return Plan(shape, tuple(K), output, limit, est, rec, eng.name, output_in_memory)

@@ -23,6 +23,8 @@ import scipy.fft as sfft
 
 from . import _checks
 from .errors import ParameterError, ParameterTypeError
+from .lightfield import like, unpack
+from .overlap import linear_size
 
 __all__ = ["filter_fft", "convolve_fft", "shift_sum", "impulse_response", "prepare", "normalise", "linear_size"]
 
@@ -148,8 +150,10 @@ def filter_fft(
 
     Parameters
     ----------
-    lf : array_like, shape (Nt, Ns, Nv, Nu, C) or (Nt, Ns, Nv, Nu)
+    lf : array_like (Nt, Ns, Nv, Nu, C) or (Nt, Ns, Nv, Nu), or LightField
         Linear intensities, nominally in [0, 1]. uint8/uint16 are scaled by 1/255, 1/65535.
+        A LightField brings its weight and gets a LightField back (filtered samples and
+        weight, its geometry and metadata).
     H : ndarray, shape (Kt, Ks, Kv, Ku)
         Magnitude response in FFT order (:mod:`gpulf.design`). Circular mode (default):
         ``K >= N`` per dimension; a larger ``H`` zero-pads the light field at the high end
@@ -176,9 +180,10 @@ def filter_fft(
 
     Returns
     -------
-    out : ndarray, the input's shape, float32 (or float64)
+    out : ndarray (the input's shape, float32 or float64) or LightField
     weight : ndarray (Nt, Ns, Nv, Nu), only if ``return_weight``
     """
+    lf, weight, template = unpack(lf, weight)
     x, w, was_4d = prepare(lf, weight)
     h = _check_H(H)
     linear = _checks.boolean("linear", linear)
@@ -219,6 +224,7 @@ def filter_fft(
         out, wout = _run(x, w, spectra_for, crop, dtype, normalize, clamp, min_weight)
     if was_4d:
         out = out[..., 0]
+    out = like(template, out, wout)
     return (out, wout) if return_weight else out
 
 
@@ -250,8 +256,9 @@ def convolve_fft(
     clamp : bool
         Clip output to [0, 1] (default False: the oracle keeps every digit).
 
-    Other parameters and returns as for :func:`filter_fft`.
+    Other parameters and returns as for :func:`filter_fft` (a LightField in, a LightField out).
     """
+    lf, weight, template = unpack(lf, weight)
     if _prepared:
         x, w, was_4d = lf, weight, False
     else:
@@ -288,19 +295,8 @@ def convolve_fft(
     out, wout = _run(x, w, spectra_for, crop, dtype, normalize, clamp, min_weight)
     if was_4d:
         out = out[..., 0]
+    out = like(template, out, wout)
     return (out, wout) if return_weight else out
-
-
-def linear_size(n, kshape, origin=None) -> tuple[int, ...]:
-    """FFT size per axis for the linear ("same") convolution of ``n`` samples with a kernel.
-
-    The crop ``[o, o + N)`` of the full linear result must receive no wrapped samples, which
-    needs a circular length ``L >= N + max(o, K - 1 - o)`` (not the full ``N + K - 1``),
-    rounded up to a fast real-FFT length. ``origin`` defaults to ``K // 2``.
-    """
-    if origin is None:
-        origin = tuple(k // 2 for k in kshape)
-    return tuple(sfft.next_fast_len(m + max(o, k - 1 - o), real=True) for m, k, o in zip(n, kshape, origin))
 
 
 def _shift_slope(slope) -> tuple[float, float]:
@@ -331,7 +327,7 @@ def shift_sum(
 
     Parameters
     ----------
-    lf : array_like (Nt, Ns, Nv, Nu, C) or (Nt, Ns, Nv, Nu)
+    lf : array_like (Nt, Ns, Nv, Nu, C) or (Nt, Ns, Nv, Nu), or LightField (with its weight)
     slope : float or (float, float)
         ``m`` or ``(m_v, m_u)``, pixels per camera step.
     weight : array_like (Nt, Ns, Nv, Nu), optional
@@ -349,6 +345,7 @@ def shift_sum(
     img : ndarray (Nv, Nu, C) (or (Nv, Nu) for a 4D input)
     wsum : ndarray (Nv, Nu), only if ``return_weight``
     """
+    lf, weight, _ = unpack(lf, weight)
     x, w, was_4d = prepare(lf, weight)
     mv, mu = _shift_slope(slope)
     mode = _checks.choice("extrapolate", extrapolate, ("none", "nearest"))

@@ -380,11 +380,16 @@ def test_blocks_on_the_cluster_from_npy_to_npy(client, lf5, tmp_path):
     with io.atomic_npy(io.weight_path(src), w.shape) as mm:
         mm[...] = w
     K = (5, 7, 11, 9)
-    want = reference.filter_fft(np.nan_to_num(x, nan=0.5), PB(K), w, linear=True)
+    want, wwant = reference.filter_fft(np.nan_to_num(x, nan=0.5), PB(K), w, linear=True, return_weight=True)
     got = batch.filter_blocks(src, PB, (6, 5), client, support=K, out=tmp_path / "out.npy")
     assert isinstance(got, np.memmap) and not list(tmp_path.glob(".out.npy*"))
     np.testing.assert_allclose(got, want, atol=1e-5)
-    np.testing.assert_allclose(batch.filter_blocks(io.read(src), PB, 10, client, support=K), want, atol=1e-5)
+    # a LightField in, a LightField out: the filtered samples and weight, the input's metadata
+    lf = io.read(src)
+    res = batch.filter_blocks(lf, PB, 10, client, support=K)
+    assert isinstance(res, LightField) and res.meta == lf.meta
+    np.testing.assert_allclose(res.data, want, atol=1e-5)
+    np.testing.assert_allclose(res.weight, wwant, atol=1e-5)
 
 
 def test_gpu_engine_blocks_without_gpu_workers_are_refused(client, lf5):

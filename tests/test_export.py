@@ -229,7 +229,7 @@ def test_export_copies_the_shipped_kernels_and_documents_the_filter(tmp_path):
     assert rec["taps"] == len(e.stored) and rec["weight_shift"] == e.stored.shift
     # the passband path designs gpulf.filter's spatial taps: the largest 2 % of the canonical kernel
     K = fir.kernel_support(PASSBAND, VIEWS)
-    assert rec["source_taps"] == gpulf.planner.taps_for(PASSBAND, K, 0.02).weights.size
+    assert rec["source_taps"] == gpulf.filtering.taps_for(PASSBAND, K, 0.02).weights.size
 
 
 # --- the C renderer on the host ---------------------------------------------------------------------
@@ -509,7 +509,7 @@ def test_cli_passband_writes_a_folder_that_builds(tmp_path):
     assert "int16" in p.stderr and str(out) in p.stderr
     rec = json.loads((out / "filter.json").read_text())
     K = fir.kernel_support(PASSBAND, VIEWS)
-    want = quantise(gpulf.planner.taps_for(PASSBAND, K, 0.02), "int16")
+    want = quantise(gpulf.filtering.taps_for(PASSBAND, K, 0.02), "int16")
     assert rec["taps"] == len(want) and rec["weight_shift"] == want.shift
     binary = toolchain.build(out, cflags=toolchain.STRICT)
     lf = light_field("uint8")

@@ -25,7 +25,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import gpulf
-from gpulf import _checks, backends, design, fir, hybrid, metrics, noise, ops, planner, reference, simulate, tune
+from gpulf import _checks, backends, design, fir, hybrid, metrics, noise, ops, reference, simulate, tune
 from gpulf.backends import base, tiles
 from gpulf.errors import ParameterError, ResourceError
 
@@ -733,9 +733,9 @@ def test_hybrid_and_planner_every_method_against_the_oracle(shape):
         np.testing.assert_allclose(y, ref, atol=F32_TOL)
         np.testing.assert_array_equal(w == 0, wref == 0)
     for method in ("frequency", "hybrid", "spatial"):
-        y = planner.filter(x, HF, method, support=K)
+        y = gpulf.filter(x, HF, method, support=K)
         np.testing.assert_allclose(y, ref, atol=F32_TOL, err_msg=method)
-    y = planner.filter(x, HF, support=K, precision="double")
+    y = gpulf.filter(x, HF, support=K, precision="double")
     assert y.dtype == np.float64
     np.testing.assert_allclose(y, ref, atol=1e-12)
 

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gpulf import design, fftengine, fir, hybrid, planner
+from gpulf import LightField, design, fftengine, fir, hybrid, planner
 from gpulf.errors import ParameterError, ParameterTypeError, ResourceError
 from gpulf.reference import filter_fft
 
@@ -126,6 +126,58 @@ def test_memmap_in_memmap_out(tmp_path):
     assert res is dst
     del res, dst
     assert np.abs(np.load(tmp_path / "dst.npy") - want).max() <= 1e-5
+
+
+def test_weight_out_streams_the_filtered_weight(tmp_path):
+    lf, w = lf_and_weight((4, 3, 30, 27, 3), seed=9, nans=2)
+    want, wwant = oracle(lf, w)
+    out, wout = hybrid.filter(lf, HYPERFAN, (7, 8), support=K, weight=w, out=tmp_path / "o.npy",
+                              weight_out=tmp_path / "w.npy", return_weight=True)
+    assert isinstance(out, np.memmap) and isinstance(wout, np.memmap)
+    assert np.abs(np.load(tmp_path / "w.npy") - wwant).max() <= 1e-5
+    assert np.abs(np.load(tmp_path / "o.npy") - want).max() <= 1e-5
+    # without return_weight the weight is still written, and only the output returned
+    only = hybrid.filter(lf, HYPERFAN, (7, 8), support=K, weight=w, weight_out=tmp_path / "w2.npy")
+    assert only.shape == lf.shape and np.abs(np.load(tmp_path / "w2.npy") - wwant).max() <= 1e-5
+    assert sorted(os.listdir(tmp_path)) == ["o.npy", "w.npy", "w2.npy"]
+
+
+def test_interrupted_run_writes_neither_output(tmp_path):
+    lf, _ = lf_and_weight((3, 3, 20, 20, 1), seed=8)
+    with pytest.raises(KeyboardInterrupt):
+        hybrid.filter(lf, HYPERFAN, 5, support=K, out=tmp_path / "o.npy", weight_out=tmp_path / "w.npy",
+                      engine=FailingEngine(after=5))
+    assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.parametrize("block", [(40, 33), (7, 9)])
+@pytest.mark.parametrize("view", [(0, 0), (2, 3), (4, 1)])
+def test_one_view_equals_that_view_of_the_whole(block, view):
+    lf, w = lf_and_weight((5, 4, 40, 33, 2), seed=10, nans=3)
+    want, wwant = oracle(lf, w)
+    got, wgot = hybrid.filter(lf, HYPERFAN, block, support=K, weight=w, view=view, return_weight=True)
+    assert got.shape == (40, 33, 2) and wgot.shape == (40, 33)
+    assert np.abs(got - want[view]).max() <= 1e-5
+    assert np.abs(wgot - wwant[view]).max() <= 1e-5
+    # one view of a 4D light field is an image without a channel axis
+    assert hybrid.filter(lf[..., 0], HYPERFAN, block, support=K, view=view).shape == (40, 33)
+
+
+def test_one_view_costs_fewer_flops():
+    shape, sup = (9, 9, 128, 128, 3), (17, 17, 31, 31)
+    assert planner.hybrid_flops(shape, sup, (64, 64), view=True) < 0.8 * planner.hybrid_flops(shape, sup, (64, 64))
+
+
+def test_a_lightfield_in_gives_a_lightfield_out():
+    lf, w = lf_and_weight((4, 3, 30, 27, 3), seed=11, nans=2)
+    want, wwant = oracle(lf, w)
+    src = LightField(lf, w, meta={"scene": "x"})
+    res = hybrid.filter(src, HYPERFAN, (7, 8), support=K)
+    assert isinstance(res, LightField) and res.meta == {"scene": "x"}
+    assert np.abs(res.data - want).max() <= 1e-5 and np.abs(res.weight - wwant).max() <= 1e-5
+    # an explicit weight wins over the LightField's own
+    ones = hybrid.filter(src, HYPERFAN, (7, 8), support=K, weight=np.ones_like(w))
+    assert np.abs(ones.data - oracle(lf)[0]).max() <= 1e-5
 
 
 def test_copy_on_write_input_keeps_the_callers_changes():

@@ -80,7 +80,8 @@ def test_process_writes_npz_npy_and_png(lf, tmp_path):
     assert back.meta["gpulf_filter"]["passband"] == PB.to_dict() and rec["output"].endswith("out.npz")
     process(src, tmp_path / "out.npy", spec)  # streamed block by block into the memmap
     np.testing.assert_allclose(np.load(tmp_path / "out.npy"), want, atol=1e-5)
-    assert np.load(io.weight_path(tmp_path / "out.npy")).shape == lf.shape[:4]
+    _, wwant = reference.filter_fft(lf.data, PB(K), lf.weight, linear=True, return_weight=True)
+    np.testing.assert_allclose(np.load(io.weight_path(tmp_path / "out.npy")), wwant, atol=1e-5)
     process(src, tmp_path / "view.png", spec, view=(0, 1))
     img = io.read_image(tmp_path / "view.png")
     expect = np.round(io.srgb_encode(np.clip(want[0, 1], 0, 1)) * 255)
@@ -88,6 +89,40 @@ def test_process_writes_npz_npy_and_png(lf, tmp_path):
     assert np.abs(img.astype(float) - expect).max() <= 1
     with pytest.raises(ParameterError, match="suffix"):
         process(src, tmp_path / "out.jpg", spec)
+
+
+@pytest.mark.parametrize("method", ["auto", "frequency", "spatial", "circular"])
+def test_every_method_streams_an_npy_with_its_weight(lf, tmp_path, method):
+    src = tmp_path / "in.npz"
+    io.write(src, lf)
+    spec = FilterSpec(passband=PB.to_dict(), method=method, backend="numpy")
+    rec = process(src, tmp_path / "out.npy", spec)
+    K = kernel_support(PB, lf.views)
+    H = PB(lf.shape[:4]) if method == "circular" else PB(K)
+    want, wwant = reference.filter_fft(lf.data, H, lf.weight, linear=method != "circular", return_weight=True)
+    np.testing.assert_allclose(np.load(tmp_path / "out.npy"), want, atol=1e-4)
+    np.testing.assert_allclose(np.load(io.weight_path(tmp_path / "out.npy")), wwant, atol=1e-4)
+    assert rec["invalid_fraction"] == pytest.approx(np.mean(wwant <= 0))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.npz", "out.npy", "out.weight.npy"]
+
+
+def test_an_image_output_filters_only_its_view(lf, tmp_path):
+    """A .png/.tif is one view: the plan is a slice's, the spatial method renders only it."""
+    src = tmp_path / "in.npz"
+    io.write(src, lf)
+    spec = FilterSpec(passband=PB.to_dict(), method="spatial", backend="numpy")
+    rec = process(src, tmp_path / "v.tif", spec, view=(2, 3))
+    K = kernel_support(PB, lf.views)
+    want, wwant = reference.filter_fft(lf.data, PB(K), lf.weight, linear=True, return_weight=True)
+    np.testing.assert_allclose(io.read_image(tmp_path / "v.tif"), want[2, 3], atol=1e-4)
+    assert rec["invalid_fraction"] == pytest.approx(np.mean(wwant[2, 3] <= 0))
+    img, _ = run(lf, spec, view=(2, 3))
+    np.testing.assert_allclose(img, want[2, 3], atol=1e-4)
+
+
+def test_old_method_spellings_are_refused_by_name():
+    with pytest.raises(ParameterError, match="'spatial-slice' is now called 'spatial'"):
+        FilterSpec(passband=PB.to_dict(), method="spatial-slice")
 
 
 def test_cli_filter_end_to_end(lf, tmp_path):

@@ -1,9 +1,14 @@
-"""The memory planner: estimates against traced allocations, monotonicity, refusals, filter()."""
+"""The memory planner: estimates against traced allocations, monotonicity, the plan, purity."""
 
 from __future__ import annotations
 
+import ast
 import json
 import math
+import os
+import pathlib
+import subprocess
+import sys
 import tracemalloc
 
 import numpy as np
@@ -11,20 +16,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import gpulf
-from gpulf import design, fir, hybrid, planner
-from gpulf.cli import main
+from gpulf import design, hybrid, planner
 from gpulf.errors import ParameterError, ParameterTypeError, ResourceError
 from gpulf.reference import filter_fft
 
 HYPERFAN = design.passband("hyperfan", slope1=0, slope2=1, bw=0.08)
 K = (9, 9, 15, 15)
-
-
-@pytest.fixture(autouse=True)
-def fixed_rates(monkeypatch):
-    """Deterministic throughputs: the ranking must not depend on a timing."""
-    monkeypatch.setattr(planner, "rates", lambda engine=None: {"fft": 1e9, "spatial": 1e9})
+#: Deterministic throughputs: a ranking must not depend on a timing.
+RATES = planner.Rates(fft=1e9, host_fft=1e9, stream=1e10, spatial=1e9)
 
 
 # -- bytes -------------------------------------------------------------------------------
@@ -85,13 +84,26 @@ def traced_peak(fn) -> int:
 @pytest.mark.parametrize("block", [(48, 40), (20, 13), (7, 40)])
 @pytest.mark.parametrize("weighted", [False, True])
 def test_hybrid_estimate_bounds_traced_peak(block, weighted):
-    """tracemalloc sees every NumPy array (the hybrid makes no untracked temporaries)."""
+    """tracemalloc sees every NumPy array (the hybrid makes no untracked temporaries). It
+    counts an array when allocated, the estimate its pages when written (as the resident set
+    does): so the output is the caller's here, and the phases are compared."""
     shape = (5, 5, 48, 40, 3)
     lf = np.random.default_rng(0).random(shape, dtype=np.float32)
     w = np.full(shape[:4], 0.5, np.float32) if weighted else None
-    peak = traced_peak(lambda: hybrid.filter(lf, HYPERFAN, block, support=K, weight=w))
-    est = planner.hybrid_footprint(shape, K, block, weighted=weighted)["host"]
-    assert peak <= est <= 1.15 * peak + planner.SMALL_BYTES
+    out = np.zeros(shape, np.float32)
+    peak = traced_peak(lambda: hybrid.filter(lf, HYPERFAN, block, support=K, weight=w, out=out))
+    est = max(planner.hybrid_footprint(shape, K, block, weighted=weighted, output_in_memory=False)["phases"].values())
+    assert peak <= est + planner.SMALL_BYTES
+    assert est <= 1.15 * peak + planner.SMALL_BYTES
+
+
+def test_hybrid_estimate_counts_the_outputs_pages_as_written():
+    shape, sup = (9, 9, 256, 256, 3), (17, 17, 63, 63)
+    one = planner.hybrid_footprint(shape, sup, (256, 256))["phases"]
+    four = planner.hybrid_footprint(shape, sup, (128, 128))["phases"]
+    out = 4 * math.prod(shape)
+    assert one["write"] - one["channels"] < out  # one block: nothing is written before it runs
+    assert four["channels"] >= 0.75 * out  # the last of four blocks: three are written
 
 
 def test_frequency_estimate_bounds_traced_peak():
@@ -108,6 +120,41 @@ def test_frequency_estimate_bounds_traced_peak():
     traced = max(ph["channels"] - temp, ph["weight"] - temp, ph["normalise"], ph["kernel spectrum"], ph["design"])
     assert peak <= traced + 0.02 * peak
     assert traced <= 1.1 * peak
+
+
+@pytest.mark.parametrize("shape", [(5, 5, 48, 40, 3), (7, 5, 33, 40, 1)])
+@pytest.mark.parametrize("weighted", [False, True])
+def test_circular_estimate_bounds_traced_peak(shape, weighted):
+    """H at the light field's size (held by the caller, counted) and the circular filter."""
+    lf = np.random.default_rng(4).random(shape, dtype=np.float32)
+    w = np.full(shape[:4], 0.5, np.float32) if weighted else None
+    peak = traced_peak(lambda: filter_fft(lf, HYPERFAN(shape[:4]), w))
+    est = planner.circular_footprint(shape, weighted=weighted)["host"]
+    assert 0.95 * peak <= est <= 1.1 * peak
+
+
+@pytest.mark.parametrize("block", [(48, 40), (20, 13)])
+def test_hybrid_estimate_of_one_view_bounds_traced_peak(block):
+    shape = (5, 5, 48, 40, 3)
+    lf = np.random.default_rng(5).random(shape, dtype=np.float32)
+    peak = traced_peak(lambda: hybrid.filter(lf, HYPERFAN, block, support=K, view=(2, 3)))
+    est = planner.hybrid_footprint(shape, K, block, view=True)["host"]
+    assert peak <= est <= 1.25 * peak + 2 * planner.SMALL_BYTES
+    # far less than the whole output: one view is kept
+    assert est < planner.hybrid_footprint(shape, K, block)["host"]
+
+
+def test_streamed_outputs_cost_a_slab():
+    """With the output and its weight on disk the hybrid's memory no longer grows with the
+    light field: only the block (and one slab of each memmap) counts."""
+    sup = (33, 33, 63, 63)
+    small, big = (17, 17, 512, 512, 3), (17, 17, 1024, 1024, 3)
+    kw = dict(output_in_memory=False, weight_in_memory=False, return_weight=True, input_mapped=True)
+    a = planner.hybrid_footprint(small, sup, (70, 114), **kw)["host"]
+    b = planner.hybrid_footprint(big, sup, (70, 114), **kw)["host"]
+    assert abs(a - b) <= 0.02 * a
+    in_ram_weight = planner.hybrid_footprint(big, sup, (70, 114), **{**kw, "weight_in_memory": True})["host"]
+    assert in_ram_weight - b >= 0.99 * 4 * math.prod(big[:4])  # the filtered weight, float32
 
 
 def test_frequency_pads_like_convolve_fft():
@@ -138,16 +185,17 @@ def test_frequency_and_spatial_memory_grow_with_the_light_field(shape, grow, axi
     bigger[axis] += grow
     sup = (5, 5, 9, 9)
     assert planner.frequency_footprint(shape, sup)["host"] <= planner.frequency_footprint(bigger, sup)["host"]
+    assert planner.circular_footprint(shape)["host"] <= planner.circular_footprint(bigger)["host"]
     for out in ("slice", "full"):
-        a = planner.spatial_footprint(shape, sup, 100, output=out)["host"]
-        b = planner.spatial_footprint(bigger, sup, 100, output=out)["host"]
+        a = planner.spatial_footprint(shape, sup, 100, output=out, views_per_chunk=1)["host"]
+        b = planner.spatial_footprint(bigger, sup, 100, output=out, views_per_chunk=1)["host"]
         assert a <= b
 
 
 def test_spatial_memory_counts_taps():
     sh = (9, 9, 64, 64, 3)
-    few = planner.spatial_footprint(sh, K, 10, output="full")["phases"]["run"]
-    many = planner.spatial_footprint(sh, K, 1000, output="full")["phases"]["run"]
+    few = planner.spatial_footprint(sh, K, 10, output="full", views_per_chunk=9)["phases"]["run"]
+    many = planner.spatial_footprint(sh, K, 1000, output="full", views_per_chunk=9)["phases"]["run"]
     assert many - few >= 990 * planner.TAP_BYTES
 
 
@@ -172,43 +220,86 @@ def test_hybrid_flops_count_every_block():
 
 
 # -- the plan ---------------------------------------------------------------------------
+def _plan(shape, output="full", limit="4GiB", taps=None, **kw):
+    return planner.plan(shape, K, output, limit, taps, rates=RATES, **kw)
+
+
 def test_plan_lists_every_method_and_recommends_the_fastest_that_fits():
-    p = gpulf.plan((9, 9, 128, 128, 3), HYPERFAN, output="slice", memory_limit="4GiB", taps=500, support=K)
-    assert [e.method for e in p.estimates] == ["frequency", "hybrid", "spatial-slice", "spatial-full"]
-    fitting = [e for e in p.estimates if e.fits]
-    assert p.recommended == min(fitting, key=lambda e: e.seconds).method == "spatial-slice"
-    assert p["spatial-slice"].params["taps"] == 500
-    full = gpulf.plan((9, 9, 128, 128, 3), HYPERFAN, output="full", memory_limit="4GiB", support=K)
-    assert "spatial-slice" not in [e.method for e in full.estimates]
-    assert full["spatial-full"].params["taps"] == math.prod(K)
-    assert "| hybrid |" in full.table()
+    p = _plan((9, 9, 128, 128, 3), "slice", taps=500)
+    assert [e.method for e in p.estimates] == list(planner.METHODS) == ["frequency", "hybrid", "spatial", "circular"]
+    fitting = [e for e in p.estimates if e.fits and e.candidate]
+    assert p.recommended == min(fitting, key=lambda e: e.seconds).method == "spatial"
+    assert p["spatial"].params == {"taps": 500, "output": "slice", "views_per_chunk": 1}
+    full = _plan((9, 9, 128, 128, 3))
+    assert full["spatial"].params["taps"] == math.prod(K) and full["spatial"].params["output"] == "full"
+    assert "| hybrid |" in full.table() and "| circular |" in full.table()
     json.dumps(full.to_dict(), default=list)
+
+
+def test_circular_is_estimated_but_never_recommended():
+    p = _plan((9, 9, 64, 64, 3), limit="8GiB")
+    c = p["circular"]
+    assert c.fits and not c.candidate and p.recommended != "circular"
+    assert p.choose("circular") is c
+    assert "not for auto" in p.table()
+    # nothing but circular fits: auto still refuses
+    tiny = planner.plan((9, 9, 64, 64, 3), (17, 17, 63, 63), "full", planner.circular_footprint((9, 9, 64, 64, 3))["host"],
+                        rates=RATES)
+    assert tiny["circular"].fits and tiny.recommended is None
+
+
+@pytest.mark.parametrize("old, new", [("spatial-slice", "spatial"), ("spatial-full", "spatial"), ("fft", "frequency")])
+def test_old_method_names_are_refused_with_the_new_one(old, new):
+    with pytest.raises(ParameterError, match=f"method {old!r} is now called {new!r}"):
+        planner.method_name(old)
+    with pytest.raises(ParameterError, match="now called"):
+        _plan((3, 3, 32, 32)).choose(old)
+
+
+def test_unknown_method_lists_the_vocabulary():
+    with pytest.raises(ParameterError, match="auto, frequency, hybrid, spatial, circular"):
+        planner.method_name("fastest")
 
 
 @pytest.mark.parametrize("taps, count", [(None, math.prod(K)), (100, 100), (0.01, math.ceil(0.01 * math.prod(K))),
                                          (10**9, math.prod(K))])
 def test_tap_counts(taps, count):
-    p = gpulf.plan((3, 3, 32, 32), HYPERFAN, taps=taps, support=K, memory_limit="1GiB")
-    assert p["spatial-slice"].params["taps"] == count
+    assert planner.tap_count(taps, K) == count
+    assert _plan((3, 3, 32, 32), "slice", "1GiB", taps)["spatial"].params["taps"] == count
 
 
 @pytest.mark.parametrize("taps", [0, -3, 1.5, "many", True])
 def test_bad_taps_refused(taps):
     with pytest.raises((ParameterError, ParameterTypeError), match="taps"):
-        gpulf.plan((3, 3, 32, 32), HYPERFAN, taps=taps, support=K)
+        planner.tap_count(taps, K)
 
 
-def test_plan_accepts_arrays_and_counts_memmaps(tmp_path):
-    mm = np.lib.format.open_memmap(tmp_path / "lf.npy", mode="w+", dtype=np.float32, shape=(3, 3, 32, 32, 3))
-    mapped = gpulf.plan(mm, HYPERFAN, support=K, memory_limit="1GiB")
-    ram = gpulf.plan(np.zeros((3, 3, 32, 32, 3), np.float32), HYPERFAN, support=K, memory_limit="1GiB")
-    assert mapped.shape == ram.shape == (3, 3, 32, 32, 3)
-    # the frequency method reads a memmap whole: its pages count
-    assert mapped["frequency"].memory - ram["frequency"].memory == mm.nbytes
+def test_mapped_input_counts_its_pages_for_the_methods_that_read_it_whole():
+    shape = (9, 9, 128, 128, 3)
+    ram = _plan(shape, limit="1GiB")
+    mapped = _plan(shape, limit="1GiB", input_mapped=True)
+    nbytes = math.prod(shape) * 4
+    assert mapped["frequency"].memory - ram["frequency"].memory == nbytes
+    assert mapped["circular"].memory - ram["circular"].memory == nbytes
+    # the hybrid reads tile by tile: one view row's slab of pages at a time
+    assert mapped["hybrid"].memory - ram["hybrid"].memory < nbytes / 4
+
+
+def test_the_papers_light_field_fits_400_mb_streamed():
+    """17x17x1024x1024x3 memmap in, memmaps out (the output and its weight): the hybrid fits
+    400 MB (the paper's hybrid: 603 MB); held in RAM nothing does."""
+    shape, sup = (17, 17, 1024, 1024, 3), (33, 33, 63, 63)
+    kw = dict(rates=RATES, input_mapped=True, return_weight=True)
+    streamed = planner.plan(shape, sup, "full", "400MB", output_in_memory=False, weight_in_memory=False, **kw)
+    assert streamed.recommended == "hybrid" and streamed["hybrid"].memory <= 400e6
+    held = planner.plan(shape, sup, "full", "400MB", **kw)
+    assert held.recommended is None
+    with pytest.raises(ResourceError, match="no method fits memory_limit=381.47 MiB.*in memory"):
+        held.choose()
 
 
 def test_nothing_fits_is_refused_with_the_numbers():
-    p = gpulf.plan((9, 9, 128, 128, 3), HYPERFAN, output="full", memory_limit="1MiB", support=K)
+    p = _plan((9, 9, 128, 128, 3), limit="1MiB")
     assert p.recommended is None and not any(e.fits for e in p.estimates)
     with pytest.raises(ResourceError, match=r"(?s)no method fits memory_limit=1.00 MiB.*\| frequency \|"):
         p.choose()
@@ -216,127 +307,82 @@ def test_nothing_fits_is_refused_with_the_numbers():
         p.choose("hybrid")
 
 
+def test_unnormalised_or_double_filtering_never_picks_spatial():
+    for kw, word in (({"normalize": False}, "always normalises"), ({"precision": "double"}, "float32 only")):
+        p = _plan((3, 3, 24, 20, 3), limit="1GiB", **kw)
+        assert not p["spatial"].fits and p.recommended in ("frequency", "hybrid")
+        with pytest.raises(ParameterError, match=word):
+            p.choose("spatial")
+
+
 def test_plan_argument_errors():
     with pytest.raises(ParameterError, match="output must be one of"):
-        gpulf.plan((3, 3, 8, 8), HYPERFAN, output="views")
+        _plan((3, 3, 8, 8), "views")
     with pytest.raises(ParameterError, match="4 .* or 5 .* entries"):
-        gpulf.plan((3, 3, 8), HYPERFAN)
-    with pytest.raises(ParameterTypeError, match="needs filter"):
-        gpulf.plan((3, 3, 8, 8))
-    with pytest.raises(ParameterError, match=r"lf_shape\[2\]"):
-        gpulf.plan((3, 3, 0, 8), HYPERFAN)
+        _plan((3, 3, 8))
+    with pytest.raises(ParameterError, match=r"shape\[2\]"):
+        _plan((3, 3, 0, 8))
 
 
-# -- gpulf.filter ----------------------------------------------------------------------
-class CountingBuilder:
-    def __init__(self):
-        self.calls = 0
-
-    def __call__(self, shape):
-        self.calls += 1
-        return HYPERFAN(shape)
-
-
-@pytest.fixture(scope="module")
-def small():
-    lf = np.random.default_rng(3).random((3, 3, 24, 20, 3), dtype=np.float32)
-    lf[1, 1, 3, 4, 0] = np.nan
-    ref = filter_fft(lf, HYPERFAN((5, 5, 7, 7)), linear=True)
-    return lf, ref
+def test_times_follow_the_measured_rates():
+    """The time model is linear in the inverse rates: twice as fast a machine, half the time."""
+    p = _plan((9, 9, 64, 64, 3), "slice", taps=0.05)
+    fast = planner.plan((9, 9, 64, 64, 3), K, "slice", "4GiB", 0.05,
+                        rates=planner.Rates(*(2 * getattr(RATES, f) for f in ("fft", "host_fft", "stream", "spatial"))))
+    for e in p.estimates:
+        assert fast[e.method].seconds == pytest.approx(e.seconds / 2)
 
 
-@pytest.mark.parametrize("method", ["auto", "frequency", "hybrid"])
-def test_filter_methods_agree(small, method):
-    lf, ref = small
-    got, info = gpulf.filter(lf, HYPERFAN, method, "1GiB", support=(5, 5, 7, 7), return_info=True)
-    assert np.abs(got - ref).max() <= 1e-5
-    assert info["method"] in ("frequency", "hybrid")
+# -- purity -----------------------------------------------------------------------------
+def test_the_planner_imports_no_method():
+    """A pure function of shapes, memory and device: importing it loads no filter."""
+    code = ("import sys, gpulf.planner; bad = [m for m in ('gpulf.hybrid', 'gpulf.reference', 'gpulf.ops', "
+            "'gpulf.backends', 'gpulf.filtering', 'gpulf.fir', 'gpulf.design') if m in sys.modules]; print(bad)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=pathlib.Path(__file__).resolve().parent.parent, env={**os.environ, "PYTHONPATH": "."})
+    assert out.stdout.strip() == "[]"
 
 
-def test_filter_spatial_uses_the_same_kernel(small):
-    lf, ref = small
-    got = gpulf.filter(lf, HYPERFAN, "spatial", "1GiB", support=(5, 5, 7, 7))
-    assert np.abs(got - ref).max() <= 1e-4  # float32 sums of 1225 taps
+def _imports(path: pathlib.Path, name: str, mods: set[str]) -> set[str]:
+    pkg = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+    found = set()
+    for nd in ast.walk(ast.parse(path.read_text())):
+        if isinstance(nd, ast.ImportFrom):
+            base = pkg
+            for _ in range(max(nd.level - 1, 0)):
+                base = base.rsplit(".", 1)[0]
+            mod = (base + "." + nd.module if nd.module else base) if nd.level else (nd.module or "")
+            targets = [mod] + [mod + "." + a.name for a in nd.names]
+        elif isinstance(nd, ast.Import):
+            targets = [a.name for a in nd.names]
+        else:
+            continue
+        found |= {t for t in targets if t in mods and t != name and t != "gpulf" and not name.startswith(t + ".")}
+    return found
 
 
-def test_unnormalised_filtering_never_picks_spatial(small):
-    lf, _ = small
-    p = gpulf.plan(lf, HYPERFAN, "full", "1GiB", support=(5, 5, 7, 7), normalize=False)
-    assert not p["spatial-full"].fits and p.recommended in ("frequency", "hybrid")
-    with pytest.raises(ParameterError, match="'spatial-full' always normalises"):
-        gpulf.filter(lf, HYPERFAN, "spatial", "1GiB", support=(5, 5, 7, 7), normalize=False)
+def test_no_import_cycle_in_the_package():
+    """No two gpulf modules import each other, directly or through others (inside functions
+    too): the layers point down, entry over methods over helpers."""
+    root = pathlib.Path(__file__).resolve().parent.parent / "gpulf"
+    paths = {}
+    for p in root.rglob("*.py"):
+        n = ".".join(p.relative_to(root.parent).with_suffix("").parts)
+        paths[n[: -len(".__init__")] if n.endswith(".__init__") else n] = p
+    edges = {m: _imports(p, m, set(paths)) for m, p in paths.items()}
+    # depth-first search for a back edge
+    state: dict[str, int] = {}
 
+    def visit(m, trail):
+        state[m] = 1
+        for t in sorted(edges[m]):
+            if state.get(t) == 1:
+                raise AssertionError("import cycle: " + " -> ".join(trail[trail.index(t):] + [t]))
+            if t not in state:
+                visit(t, trail + [t])
+        state[m] = 2
 
-def test_double_precision_never_picks_the_float32_kernels(small):
-    lf, ref = small
-    for out in ("slice", "full"):
-        p = gpulf.plan(lf, HYPERFAN, out, "1GiB", support=(5, 5, 7, 7), precision="double")
-        assert not any(e.fits for e in p.estimates if e.method.startswith("spatial"))
-        assert p.recommended in ("frequency", "hybrid")
-    with pytest.raises(ParameterError, match="'spatial-full' computes in float32 only"):
-        gpulf.filter(lf, HYPERFAN, "spatial", "1GiB", support=(5, 5, 7, 7), precision="double")
-    y = gpulf.filter(lf, HYPERFAN, memory_limit="1GiB", support=(5, 5, 7, 7), precision="double")
-    assert y.dtype == np.float64 and np.abs(y - ref).max() <= 1e-5  # ref: float32 reference
-
-
-def test_taps_for_is_the_kernel():
-    taps = planner.taps_for(HYPERFAN, (3, 5, 5, 7))
-    kernel, origin = fir.design_kernel(HYPERFAN, (3, 5, 5, 7))
-    dense, o = taps.to_kernel(np.float32)
-    assert o == origin and np.array_equal(dense, kernel)
-    assert len(planner.taps_for(HYPERFAN, (3, 5, 5, 7), 0.1)) == math.ceil(0.1 * 3 * 5 * 5 * 7)
-
-
-def test_filter_refuses_before_any_work():
-    b = CountingBuilder()
-    lf = np.zeros((9, 9, 128, 128, 3), np.float32)
-    with pytest.raises(ResourceError, match="no method fits"):
-        gpulf.filter(lf, b, memory_limit="1MiB", support=K)
-    with pytest.raises(ResourceError, match="method 'frequency' needs about"):
-        gpulf.filter(lf, b, "frequency", memory_limit="20MiB", support=K)
-    assert b.calls == 0
-
-
-def test_filter_writes_out_atomically(small, tmp_path):
-    lf, ref = small
-    out = gpulf.filter(lf, HYPERFAN, "frequency", "1GiB", support=(5, 5, 7, 7), out=tmp_path / "f.npy")
-    assert isinstance(out, np.memmap) and np.abs(np.load(tmp_path / "f.npy") - ref).max() <= 1e-5
-    got, w = gpulf.filter(lf, HYPERFAN, "hybrid", "1GiB", support=(5, 5, 7, 7), out=tmp_path / "h.npy",
-                          return_weight=True)
-    assert w.shape == lf.shape[:4] and np.abs(got - ref).max() <= 1e-5
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["f.npy", "h.npy"]
-
-
-def test_filter_argument_errors(small):
-    lf, _ = small
-    with pytest.raises(ParameterError, match="method must be one of"):
-        gpulf.filter(lf, HYPERFAN, "fastest")
-    with pytest.raises(ParameterTypeError, match="filter must be a callable"):
-        gpulf.filter(lf, "hyperfan")
-
-
-# -- gpulf plan -------------------------------------------------------------------------
-def test_cli_plan_prints_the_table(capsys):
-    rc = main(["plan", "9x9x64x64x3", "--hyperfan", "0", "1", "--bw", "0.08", "--memory-limit", "1GiB",
-               "--support", "9", "9", "15", "15", "--taps", "300"])
-    out = capsys.readouterr().out
-    assert rc == 0
-    assert "| spatial-slice |" in out and "recommended:" in out and "memory limit 1.00 GiB" in out
-
-
-def test_cli_plan_json_and_files(capsys, tmp_path):
-    np.save(tmp_path / "lf.npy", np.zeros((3, 3, 16, 16, 1), np.float32))
-    rc = main(["plan", str(tmp_path / "lf.npy"), "--hyperfan", "0", "1", "--output", "full", "--json",
-               "--support", "5", "5", "7", "7"])
-    d = json.loads(capsys.readouterr().out)
-    assert rc == 0 and d["shape"] == [3, 3, 16, 16, 1] and d["output"] == "full"
-
-
-def test_cli_plan_errors(capsys):
-    assert main(["plan", "9x9x64x64", "--hyperfan", "0", "1", "--memory-limit", "1KiB",
-                 "--support", "9", "9", "15", "15"]) == 1
-    assert "no method fits" in capsys.readouterr().out
-    assert main(["plan", "9x9x64", "--hyperfan", "0", "1"]) == 1
-    assert "no such light field file" in capsys.readouterr().err
-    assert main(["plan", "9x9x64x64", "--hyperfan", "0", "1", "--memory-limit", "much"]) == 2
-    assert main(["plan", "9x9x64x64", "--hyperfan", "0", "1", "--taps", "x", "--support", "3", "3", "3", "3"]) == 2
+    for m in sorted(edges):
+        if m not in state:
+            visit(m, [m])
+    assert edges["gpulf.planner"].isdisjoint({"gpulf.hybrid", "gpulf.reference", "gpulf.ops", "gpulf.filtering"})

@@ -12,7 +12,7 @@ import scipy.signal
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gpulf import design, reference
+from gpulf import LightField, design, reference
 from gpulf.errors import ParameterError, ParameterTypeError
 
 from ._synth import gain_db, plane_lf, projection_db
@@ -40,6 +40,26 @@ def test_circular_equals_complex_fft_with_weights():
     ref, den = complex_fft_filter(x.astype(np.float64), H, w.astype(np.float64))
     np.testing.assert_allclose(out, ref, atol=1e-10)
     np.testing.assert_allclose(wout, den, atol=1e-12)
+
+
+def test_a_lightfield_brings_its_weight_and_comes_back_as_one():
+    shape = (5, 4, 9, 8)
+    x = rand_lf(shape + (3,), seed=2)
+    w = RNG.random(shape).astype(np.float32) * 0.5 + 0.5
+    src = LightField(x, w, meta={"k": 1})
+    H = design.hyperfan(shape, 0, 1, 0.1, precision="double")
+    for res, (want, wwant) in (
+        (reference.filter_fft(src, H, clamp=False, precision="double"),
+         complex_fft_filter(x.astype(np.float64), H, w.astype(np.float64))),
+        (reference.convolve_fft(src, np.ones((3, 3, 3, 3))),
+         reference.convolve_fft(x, np.ones((3, 3, 3, 3)), weight=w, return_weight=True)),
+    ):
+        assert isinstance(res, LightField) and res.meta == {"k": 1}
+        np.testing.assert_allclose(res.data, want, atol=1e-6)
+        np.testing.assert_allclose(res.weight, wwant, atol=1e-6)
+    # shift_sum takes one too (its weight), and returns the refocused image
+    img = reference.shift_sum(src, 0.0)
+    np.testing.assert_allclose(img, reference.shift_sum(x, 0.0, w), atol=1e-7)
 
 
 def test_nonsymmetric_H_filters_by_its_real_part_like_octave():

@@ -25,13 +25,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import _checks, progress
+from .. import _arrays, _checks, progress
 from ..errors import ParameterError, ParameterTypeError, missing_extra
 from ..fftengine import ENGINES, get_engine
 from ..fir import kernel_support
-from ..hybrid import _block_arg, _source, _weight_source
+from ..hybrid import _block_arg
 from ..hybrid import filter as hybrid_filter
-from ..lightfield import LightField
+from ..lightfield import like, unpack
 from ..reference import normalise
 from ._cluster import GPU, check_target, gpu_cluster, require_gpu_workers
 from ._gpus import GPU_ENGINES, GpuDevice, select_gpus
@@ -121,14 +121,15 @@ def _compute(dask, client, resources, *objs):
 
 
 def _inputs(lf, weight):
-    """``(samples, weight)``: arrays (memmaps stay memmaps) from a path, LightField or arrays."""
+    """``(samples, weight, LightField or None)``: arrays (memmaps stay memmaps) from a path,
+    a LightField or arrays; the LightField is the template of the result (a path's is not:
+    its result stays an array, as before)."""
     if isinstance(lf, (str, os.PathLike)):
         from .. import io
 
-        lf = io.read(lf)
-    if isinstance(lf, LightField):
-        return lf.data, (lf.weight if weight is None else weight)
-    return lf, weight
+        data, w, _ = unpack(io.read(lf), weight)
+        return data, w, None
+    return unpack(lf, weight)
 
 
 def filter_blocks(
@@ -194,16 +195,17 @@ def filter_blocks(
 
     Returns
     -------
-    out : ndarray (or numpy.memmap with ``out``), the input's shape, float32 (float64 double)
+    out : ndarray (or numpy.memmap with ``out``), the input's shape, float32 (float64 double);
+        a LightField (the filtered samples and weight) for a LightField
     weight : ndarray (Nt, Ns, Nv, Nu), if ``return_weight``
     """
     dask, da = _import_dask()
-    data, weight = _inputs(lf, weight)
+    data, weight, template = _inputs(lf, weight)
     if not isinstance(data, np.ndarray):
         data = np.asarray(data)
-    src, was_4d = _source(data)  # checks dtype and dimensions
+    src, was_4d = _arrays.source(data)  # checks dtype and dimensions
     nt, ns, nv, nu, nc = src.shape
-    w = _weight_source(weight, src.shape[:4])
+    w = _checks.weight(weight, src.shape[:4], zero_nonfinite=False)
     clamp = _checks.boolean("clamp", clamp)
     return_weight = _checks.boolean("return_weight", return_weight)
     min_weight = _checks.number("min_weight", min_weight, lo=0)
@@ -240,7 +242,8 @@ def filter_blocks(
                               builder=builder, support=K, precision=precision, engine=engine)
     res = acc.map_blocks(_normalise_block, clamp, min_weight, dtype=dtype, meta=meta)
     y = res[..., 0] if was_4d else res[..., :nc]
-    extra = (res[..., nc],) if return_weight else ()
+    keep_weight = return_weight or template is not None
+    extra = (res[..., nc],) if keep_weight else ()
 
     # quiet for the blocks on this process' threads (their progress state is process-wide)
     with progress.quiet(), (gpu_cluster(devices) if devices is not None else contextlib.nullcontext(client)) as client:
@@ -253,4 +256,6 @@ def filter_blocks(
                 store = da.store(y, _MappedFile.of(mm), lock=False, compute=False)
                 _, *wres = _compute(dask, client, resources, store, *extra)
             result = np.load(Path(out), mmap_mode="r")
-    return (result, wres[0]) if return_weight else result
+    wres = wres[0] if keep_weight else None
+    result = like(template, result, wres)
+    return (result, wres) if return_weight else result

@@ -15,6 +15,7 @@ from collections.abc import Iterable
 
 from ..design import Passband, passband
 from ..errors import ParameterError
+from ..planner import METHODS
 
 #: Values of the options parsed with default None (see the module docstring).
 DEFAULTS = {"rolloff": "gaussian", "order": 3, "hypercone_method": "rotated"}
@@ -149,7 +150,7 @@ def add_method_options(parser: argparse.ArgumentParser, *, batch: bool = False) 
                         help="choose the parameters by SURE from the noisy input alone: with a passband "
                              "option, only its bandwidths (its slopes stay); alone, a whole hyperfan")
     g = parser.add_argument_group("method")
-    g.add_argument("--method", default="auto", choices=("auto", "frequency", "hybrid", "spatial", "circular"),
+    g.add_argument("--method", default="auto", choices=("auto", *METHODS),
                    help="auto: the fastest that fits in memory (see gpulf plan); circular: the MATLAB "
                         "toolbox's LFFilt4DFFT (wraps at the borders)")
     g.add_argument("--memory-limit", default=None,

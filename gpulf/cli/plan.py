@@ -14,16 +14,20 @@ from ._options import add_filter_options, add_input_options, passband_from_args,
 def add_parser(sub) -> None:
     p = sub.add_parser(
         "plan", help="estimate memory and time of each method for a light field",
-        description="Estimate the peak memory and the cost of each filtering method (frequency, hybrid, "
-                    "spatial slice, spatial full) for a light field or a shape, and recommend the fastest "
-                    "that fits the memory limit.",
+        description="Estimate the peak memory and the time of each filtering method (frequency, hybrid, "
+                    "spatial, circular) for a light field or a shape, one output view or the whole light "
+                    "field, in memory or written to a .npy memmap, and recommend the fastest linear method "
+                    "that fits the memory limit: what gpulf filter runs with the same options.",
     )
     p.add_argument("lf", metavar="LF_OR_SHAPE",
                    help="a light field file (a .npy is only opened as a memmap) or a shape NtxNsxNvxNu[xC]")
     add_input_options(p)
     add_filter_options(p)
     p.add_argument("--output", choices=("slice", "full"), default="slice",
-                   help="one output view or the whole light field (default: slice)")
+                   help="one output view (gpulf filter to an image) or the whole light field (default: slice)")
+    p.add_argument("--out", default=None, metavar="OUT",
+                   help="where the output would go, as gpulf filter's OUT: a .npy is a memmap the hybrid "
+                        "streams into (with its weight beside it); anything else is held in memory")
     p.add_argument("--memory-limit", default=None, metavar="BYTES",
                    help="e.g. 2GiB, 500MB (default: 80%% of the available memory)")
     p.add_argument("--taps", default=None, help="spatial methods: a tap count, or a fraction in (0, 1]")
@@ -44,13 +48,9 @@ def _shape(text: str, args: argparse.Namespace):
     if not os.path.exists(text):
         raise InputFileNotFoundError(f"no such light field file (nor a shape like 17x17x512x512x3): {text}")
     opts = read_options(args, [text])
-    if text.endswith(".npy"):
-        import numpy as np
+    from .. import io  # a .npy is mapped, not read
 
-        return np.load(text, mmap_mode="r")
-    from .. import io
-
-    return io.read(text, **opts).data
+    return io.read(text, **opts)
 
 
 def _taps(text: str | None):
@@ -66,17 +66,21 @@ def _taps(text: str | None):
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..planner import plan
+    from ..filtering import plan
+    from ..io import weight_path
 
+    stream = args.out is not None and args.out.endswith(".npy")
     p = plan(_shape(args.lf, args), passband_from_args(args), args.output, args.memory_limit, _taps(args.taps),
-             support=args.support, engine=args.engine)
+             support=args.support, engine=args.engine, out=args.out if stream else None,
+             weight_out=weight_path(args.out) if stream else None)
     if args.json:
         print(json.dumps(p.to_dict(), indent=2, default=list))
         return 0
     from ..planner import format_bytes
 
     print(f"light field {'x'.join(map(str, p.shape))}, kernel support {'x'.join(map(str, p.support))}, "
-          f"output {p.output}, memory limit {format_bytes(p.memory_limit)}")
+          f"output {p.output} {'in memory' if p.output_in_memory else 'to a memmap'}, "
+          f"memory limit {format_bytes(p.memory_limit)}")
     print(p.table())
     if p.recommended is None:
         print("no method fits the memory limit")

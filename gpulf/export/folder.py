@@ -20,7 +20,7 @@ from ..backends.bound import accumulation_c
 from ..design import Passband
 from ..errors import InputFileNotFoundError, ParameterError, ParameterTypeError
 from ..fir import Taps, kernel_support
-from ..planner import taps_for
+from ..filtering import taps_for
 from .header import cl_tuning_header, taps_header
 from .layout import SAMPLE_BYTES, layout, workspace_bytes
 from .precision import BLOCK, PRECISIONS, StoredTaps, quantise
@@ -199,7 +199,7 @@ def export(out_dir: str | os.PathLike, filter: Taps | Any, *, views: tuple[int, 
         The taps to export, or a passband (:func:`gpulf.design.passband`; to tune one to a
         sample light field first: ``gpulf.tune.auto(lf).passband``), designed as
         :func:`gpulf.filter`'s spatial method does for a ``views`` camera grid
-        (:func:`gpulf.fir.kernel_support`, :func:`gpulf.planner.taps_for`).
+        (:func:`gpulf.fir.kernel_support`, :func:`gpulf.filtering.taps_for`).
     views : (int, int), optional
         Camera grid ``(Nt, Ns)`` to design for; required with a passband.
     keep : float or int, optional

@@ -1,0 +1,443 @@
+"""The filtering entry: :func:`gpulf.filter` and :func:`gpulf.plan`.
+
+One call filters a light field by a passband with the method that fits (or the one named):
+
+1. the input is normalised once (an array, a ``numpy.memmap`` or a :class:`~gpulf.LightField`
+   with its weight; nothing is read yet);
+2. the planner (:mod:`gpulf.planner`, a pure function of shapes, memory, device and output
+   kind) estimates every method from this machine's measured throughputs (:func:`rates`)
+   and chooses, or refuses before any heavy work;
+3. the method runs: ``frequency`` and ``circular`` (:mod:`gpulf.reference`), ``hybrid``
+   (:mod:`gpulf.hybrid`), ``spatial`` (:mod:`gpulf.ops`, the kernels of
+   :mod:`gpulf.backends`);
+4. the result is written where ``out`` (and ``weight_out``) say, and comes back in the
+   input's form: a LightField for a LightField, an array for an array, an image for a view.
+
+The methods never import this module; it sits on top of them.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import _arrays, _checks, hybrid, ops, planner, reference
+from ._atomic import atomic_path
+from . import backends as _backends
+from .backends import base as _backend_base
+from .errors import ParameterError, ParameterTypeError
+from .fftengine import Engine, get_engine
+from .fir import Taps, kernel_support
+from .fir import design as fir_design
+from .lightfield import LightField, like, unpack
+
+__all__ = ["filter", "plan", "rates", "taps_for", "CACHE_SECONDS"]
+
+
+# --------------------------------------------------------------------------------------
+# this machine's throughputs
+# --------------------------------------------------------------------------------------
+_RATES: dict[str, Any] = {}
+#: The calibration jobs: large enough to leave the caches like real light fields do, small
+#: enough to take about half a second together.
+_FFT_SHAPE = (16, 16, 128, 128)
+_STREAM_SAMPLES = 2**22
+_SPATIAL_SHAPE, _SPATIAL_TAPS = (3, 3, 128, 128, 3), 2048
+#: Seconds a measured throughput is kept in the cache file before it is measured again.
+CACHE_SECONDS = 7 * 24 * 3600
+
+
+def _cache_file() -> Path:
+    """``$GPULF_CACHE_DIR/rates.json`` (default ``$XDG_CACHE_HOME/gpulf``, ``~/.cache/gpulf``)."""
+    base = os.environ.get("GPULF_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "gpulf")
+    return Path(base) / "rates.json"
+
+
+def _load_cache() -> dict:
+    try:
+        d = json.loads(_cache_file().read_text())
+    except (OSError, ValueError):
+        return {}
+    return d if isinstance(d, dict) else {}
+
+
+def _store_cache(key: str, value) -> None:
+    """Keep a measurement for the next processes (best effort: an unwritable cache only
+    means measuring again)."""
+    path = _cache_file()
+    d = _load_cache()
+    d[key] = {"value": value, "measured": time.time()}
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_path(path) as tmp:
+            Path(tmp).write_text(json.dumps(d, indent=1))
+    except OSError:
+        pass
+
+
+def _rate(key: str, measure: Callable[[], Any], refresh: bool = False):
+    """A measurement from this process, else from the cache file (if recent), else made now
+    (``refresh``: made now, whatever is kept)."""
+    if refresh:
+        _RATES.pop(key, None)
+        _store_cache(key, None)
+    if key not in _RATES:
+        hit = _load_cache().get(key)
+        try:
+            fresh = time.time() - float(hit["measured"]) < CACHE_SECONDS and hit["value"] is not None
+        except (TypeError, KeyError, ValueError):
+            fresh = False
+        _RATES[key] = hit["value"] if fresh else measure()
+        if not fresh:
+            _store_cache(key, _RATES[key])
+    return _RATES[key]
+
+
+def _machine_key(*parts) -> str:
+    return "|".join([platform.node(), str(os.cpu_count()), np.__version__, *map(str, parts)])
+
+
+def _timed(fn: Callable[[], Any], work: float, seconds: float = 0.1) -> float:
+    """``work`` per call over the mean time of ``fn`` (after one warm-up call), per second."""
+    fn()
+    n, t0 = 0, time.perf_counter()
+    while n < 1 or time.perf_counter() - t0 < seconds:
+        fn()
+        n += 1
+    return n * work / (time.perf_counter() - t0)
+
+
+def _fft_rate(eng: Engine, refresh: bool = False) -> float:
+    def measure():
+        F = _FFT_SHAPE
+        a = eng.upload(np.random.default_rng(0).random(F, dtype=np.float32))
+        crop = [slice(0, n) for n in F]
+        return _timed(lambda: eng.download(eng.irfftn(eng.rfftn(a, F), F, crop)), planner._transform_flops(F))
+
+    return _rate(_machine_key("fft", sorted(eng.describe().items())), measure, refresh)
+
+
+def _stream_rate(refresh: bool = False) -> float:
+    def measure():
+        a = np.random.default_rng(2).random(_STREAM_SAMPLES, dtype=np.float32)
+        b, c = a[::-1].copy(), np.empty_like(a)
+        return _timed(lambda: np.multiply(a, b, out=c), 3.0 * a.nbytes)
+
+    return _rate(_machine_key("stream"), measure, refresh)
+
+
+def _spatial(backend, device, refresh: bool = False) -> dict:
+    """``{"rate": multiply-adds/s, "gpu": bool}`` of the spatial kernels on ``backend`` and
+    ``device``; from the cache, the backend is not even loaded (a device context costs
+    tens of MB of resident memory, which a hybrid job should not pay)."""
+    if not isinstance(backend, (str, type(None))) or not isinstance(device, (str, int, type(None))):
+        raise ParameterTypeError(f"backend must be a name and device a name or index, got {backend!r}, {device!r}")
+    names = (backend or os.environ.get("GPULF_BACKEND") or "default", device or os.environ.get("GPULF_DEVICE") or "")
+
+    def measure():
+        be = _backends.get(backend, device)
+        rng = np.random.default_rng(1)
+        lf = rng.random(_SPATIAL_SHAPE, dtype=np.float32)
+        side = int(math.isqrt(_SPATIAL_TAPS))
+        grid = np.stack(np.meshgrid(np.arange(side) - side // 2, np.arange(side) - side // 2, indexing="ij"),
+                        -1).reshape(-1, 2)
+        taps = Taps(np.concatenate([np.zeros_like(grid), grid], axis=1), rng.random(len(grid)))
+        nt, ns, nv, nu, nc = _SPATIAL_SHAPE
+        rate = _timed(lambda: ops.render_slice(lf, taps, backend=be), len(taps) * nv * nu * (nc + 1))
+        return {"rate": rate, "gpu": bool(be.gpu), "backend": be.name, "device": be.label}
+
+    return _rate(_machine_key("spatial", *names), measure, refresh)
+
+
+def rates(engine: Engine | str | None = None, backend: str | None = None, device: str | int | None = None, *,
+          refresh: bool = False) -> planner.Rates:
+    """This machine's throughputs (:class:`gpulf.planner.Rates`).
+
+    ``fft``: a (16, 16, 128, 128) real transform pair through ``engine`` (default scipy on all
+    cores; ``host_fft`` always through scipy); ``stream``: a float32 multiply of 4 M samples;
+    ``spatial``: :func:`gpulf.render_slice` of a (3, 3, 128, 128, 3) light field with 2,025
+    taps, all in view, on ``backend`` and ``device`` (the first call, which compiles the
+    kernel, is not timed). About a second the first time on a machine; then kept for the
+    process and, for :data:`CACHE_SECONDS`, in ``rates.json`` under ``$GPULF_CACHE_DIR``
+    (default ``~/.cache/gpulf``), so that later processes neither wait nor load a backend
+    for it. ``refresh=True`` measures again now (the machine's load changes its speed).
+    """
+    eng = get_engine(engine)
+    refresh = _checks.boolean("refresh", refresh)
+    host = eng if (eng.on_host and eng.name == "scipy") else get_engine("scipy")
+    sp = _spatial(backend, device, refresh)
+    fft = _fft_rate(eng, refresh)
+    return planner.Rates(fft=fft, host_fft=fft if host is eng else _fft_rate(host, refresh),
+                         stream=_stream_rate(refresh), spatial=sp["rate"], spatial_gpu=sp["gpu"])
+
+
+# --------------------------------------------------------------------------------------
+# input and the plan
+# --------------------------------------------------------------------------------------
+def _described(lf) -> tuple[tuple[int, ...], int, bool, bool]:
+    """(5D shape, input itemsize, is a memmap, has a weight) of an array, LightField or shape."""
+    data, weight, _ = unpack(lf)
+    if hasattr(data, "shape") and hasattr(data, "dtype"):
+        shape, itemsize = tuple(data.shape), np.dtype(data.dtype).itemsize
+        mapped = isinstance(data, np.memmap)
+    else:
+        shape, itemsize, mapped = data, 4, False
+    try:
+        n = len(shape)
+    except TypeError:
+        raise ParameterTypeError(
+            f"lf_shape must be an array, a LightField or a shape of 4 or 5 ints, got {lf!r}") from None
+    if n not in (4, 5):
+        raise ParameterError(f"lf_shape must have 4 (t, s, v, u) or 5 (t, s, v, u, c) entries, got {n}: {shape}")
+    shape = _checks.shape("lf_shape", shape, n)
+    return (shape if n == 5 else (*shape, 1)), itemsize, mapped, weight is not None
+
+
+def _support(filter, shape, support) -> tuple[int, ...]:
+    if support is not None:
+        return _checks.shape("support", support, 4)
+    if not callable(filter):
+        raise ParameterTypeError(
+            f"filter must be a callable shape -> H (a Passband), or give support=; got {type(filter).__name__}")
+    return kernel_support(filter, shape[:2])
+
+
+def _plan(shape, itemsize, mapped, K, output, limit, taps, eng, backend, device, *, precision, weighted, normalize,
+          keep_weight, out, weight_out) -> planner.Plan:
+    nt, ns, nv, nu, nc = shape
+    ntaps = planner.tap_count(taps, K)
+    views = 1 if output == "slice" else nt * ns
+    r = rates(eng, backend, device)
+    chunks = _backend_base.view_chunks(0, views, nv * nu, max(1, ntaps) * (nc + 1), gpu=r.spatial_gpu, channels=nc)
+    return planner.plan(
+        shape, K, output, limit, taps, rates=r, engine=eng, precision=precision, in_itemsize=itemsize,
+        input_mapped=mapped, weighted=weighted, normalize=normalize, return_weight=keep_weight,
+        output_in_memory=not _arrays.is_stream(out), weight_in_memory=not _arrays.is_stream(weight_out),
+        views_per_chunk=max(b - a for a, b in chunks))
+
+
+def plan(
+    lf_shape,
+    filter: Callable[[tuple[int, ...]], np.ndarray] | None = None,
+    output: str = "slice",
+    memory_limit: int | str | None = None,
+    taps: int | float | None = None,
+    *,
+    support: Sequence[int] | None = None,
+    engine: Engine | str | None = None,
+    precision: str = "single",
+    weighted: bool | None = None,
+    normalize: bool = True,
+    return_weight: bool = False,
+    out=None,
+    weight_out=None,
+    input_mapped: bool | None = None,
+    backend: str | None = None,
+    device: str | int | None = None,
+) -> planner.Plan:
+    """Estimate peak memory and time of each method for this call, and recommend one that fits.
+
+    What :func:`filter` would run with the same arguments (``output="slice"`` is
+    ``filter(..., view=...)``), before any work.
+
+    Parameters
+    ----------
+    lf_shape : array, numpy.memmap, LightField or (Nt, Ns, Nv, Nu[, C])
+        The light field (a memmap counts as mapped, a LightField's weight as weighted) or its
+        shape (float32 assumed).
+    filter : callable ``shape -> H``
+        The passband (:class:`gpulf.design.Passband`); needed unless ``support`` is given.
+    output : {"slice", "full"}
+        One output view or the whole light field.
+    memory_limit : int or str, optional
+        Bytes or ``"2GiB"``; default 80 % of the available physical memory.
+    taps : None, int or float, optional
+        Spatial method: all taps of the support (None), a count, or a fraction in (0, 1].
+    support : (Kt, Ks, Kv, Ku), optional
+        Kernel support; default :func:`gpulf.fir.kernel_support`.
+    engine : FFT engine for the hybrid method (GPU engines: spectra counted on the device).
+    weighted : a weight will be given (default: whether ``lf`` is a LightField with one).
+    return_weight : the filtered weight is kept (as :func:`filter`'s ``return_weight``; always
+        for a LightField's whole output, which holds it).
+    out, weight_out : where the output and its weight go, as for :func:`filter`: None or an
+        array (in RAM), a ``numpy.memmap`` or a ``.npy`` path (streamed by the hybrid).
+    input_mapped : the input is a memmap (default: whether ``lf`` is one).
+    backend, device : the spatial kernels' backend and device (:func:`gpulf.backends.get`).
+
+    Returns
+    -------
+    Plan
+        ``plan.table()`` prints it; ``plan.recommended`` is the fastest method that fits
+        (None if none does); ``plan.choose()`` raises :class:`~gpulf.errors.ResourceError`.
+    """
+    shape, itemsize, mapped, has_weight = _described(lf_shape)
+    if input_mapped is not None:
+        mapped = _checks.boolean("input_mapped", input_mapped)
+    weighted = has_weight if weighted is None else _checks.boolean("weighted", weighted)
+    output = _checks.choice("output", output, planner.OUTPUTS)
+    limit = planner.limit_bytes(memory_limit)
+    K = _support(filter, shape, support)
+    keep = (_checks.boolean("return_weight", return_weight) or weight_out is not None
+            or (isinstance(lf_shape, LightField) and output == "full"))  # a LightField result holds it
+    return _plan(shape, itemsize, mapped, K, output, limit, taps, get_engine(engine), backend, device,
+                 precision=precision, weighted=weighted, normalize=normalize, keep_weight=keep, out=out,
+                 weight_out=weight_out)
+
+
+# --------------------------------------------------------------------------------------
+# running the chosen method
+# --------------------------------------------------------------------------------------
+def taps_for(builder, support: Sequence[int], taps: int | float | None = None) -> Taps:
+    """Sparse taps of the filter's kernel (:func:`gpulf.fir.design` at ``support``), the
+    largest ``taps`` of them (count or fraction)."""
+    t = fir_design(builder, support=support)
+    n = planner.tap_count(taps, support)
+    return t if n >= len(t) else t.keep(count=n)
+
+
+def filter(
+    lf,
+    filter: Callable[[tuple[int, ...]], np.ndarray],
+    method: str = "auto",
+    memory_limit: int | str | None = None,
+    *,
+    out=None,
+    weight_out=None,
+    view: tuple[int, int] | None = None,
+    weight=None,
+    normalize: bool = True,
+    clamp: bool = True,
+    support: Sequence[int] | None = None,
+    taps: int | float | None = None,
+    block: int | Sequence[int] | None = None,
+    engine: Engine | str | None = None,
+    precision: str = "single",
+    min_weight: float = _checks.MIN_WEIGHT,
+    return_weight: bool = False,
+    return_info: bool = False,
+    backend: str | None = None,
+    device: str | int | None = None,
+):
+    """Filter a light field by a passband with the method that fits in memory.
+
+    The linear methods compute the same filter — the linear convolution with the passband's
+    impulse response at support ``K`` (``reference.filter_fft(lf, filter(K), linear=True)``)
+    — normalised by the filtered weight; the spatial method may keep only the largest taps.
+    ``circular`` is the toolbox's ``LFFilt4DFFT``: ``H`` at the light field's size, wrapping
+    around at the borders.
+
+    Parameters
+    ----------
+    lf : array_like, numpy.memmap or LightField, (Nt, Ns, Nv, Nu, C) or (Nt, Ns, Nv, Nu)
+        A LightField brings its weight, and a LightField comes back (the filtered samples and
+        weight, the input's geometry and metadata).
+    filter : callable ``shape -> H``
+        A :class:`gpulf.design.Passband`, e.g. ``passband("hyperfan", slope1=0, slope2=2, bw=0.035)``.
+    method : {"auto", "frequency", "hybrid", "spatial", "circular"}
+        ``auto``: the fastest linear method that fits (:func:`plan`). ``frequency`` runs
+        :func:`gpulf.reference.filter_fft` with ``linear=True`` (on a GPU engine: the
+        single-block transform on the device); ``hybrid`` :func:`gpulf.hybrid.filter`;
+        ``spatial`` :func:`gpulf.render_slice` (with ``view``) or :func:`gpulf.convolve`;
+        ``circular`` :func:`gpulf.reference.filter_fft`.
+    memory_limit : int or str, optional
+        Bytes or ``"2GiB"``; default 80 % of the available physical memory. A method that does
+        not fit is refused (:class:`~gpulf.errors.ResourceError`) before any work.
+    out, weight_out : None, ndarray, numpy.memmap or ``.npy`` path
+        Destinations of the output and of its filtered weight (a path is written
+        atomically; a LightField result holds both). Only the hybrid streams into them; the
+        other methods compute in RAM and then copy.
+    view : (t0, s0), optional
+        Filter one output view: the result is an image (Nv, Nu, C) (and its weight (Nv, Nu));
+        the spatial method then renders that view only.
+    taps : None, int or float
+        Spatial method: all taps (None), a count, or a fraction of the support's samples.
+    block, engine : hybrid (and GPU frequency) options, see :func:`gpulf.hybrid.filter`.
+    weight, normalize, clamp, support, precision, min_weight, return_weight :
+        As for :func:`gpulf.hybrid.filter`. The spatial kernels always normalise and sum in
+        float32: ``normalize=False`` or ``precision="double"`` runs an FFT method (an explicit
+        ``method="spatial"`` is then refused with a ValueError).
+    return_info : bool
+        Also return a dict: the method run, its estimate, the plan's table, the support.
+    backend, device : spatial method: the kernel backend and device (:func:`gpulf.backends.get`).
+
+    Returns
+    -------
+    out, [weight], [info]
+    """
+    data, weight, template = unpack(lf, weight)
+    src, was_4d = _arrays.source(data)
+    method = planner.method_name(method)
+    if not callable(filter):
+        raise ParameterTypeError(f"filter must be a callable shape -> H (a Passband), got {type(filter).__name__}")
+    nt, ns, nv, nu, nc = src.shape
+    if view is not None:
+        view = _checks.view_index("view", view, (nt, ns))
+    if weight is not None and np.shape(weight) != (nt, ns, nv, nu):
+        raise ParameterError(f"weight must have shape (Nt, Ns, Nv, Nu) = {(nt, ns, nv, nu)}, got {np.shape(weight)}")
+    dtype = np.float64 if planner._double(precision) else np.float32
+    out_shape = (nv, nu) if view is not None else (nt, ns, nv, nu)
+    w_shape = out_shape
+    if not was_4d:
+        out_shape = (*out_shape, nc)
+    _arrays.out_target(out, out_shape, dtype)
+    _arrays.out_target(weight_out, w_shape, dtype, "weight_out")
+    return_weight = _checks.boolean("return_weight", return_weight)
+    keep_weight = return_weight or weight_out is not None or (template is not None and view is None)
+    eng = get_engine(engine)
+    limit = planner.limit_bytes(memory_limit)
+    K = _support(filter, src.shape, support)
+    output = "full" if view is None else "slice"
+    p = _plan(src.shape, src.dtype.itemsize, isinstance(src, np.memmap), K, output, limit, taps, eng, backend, device,
+              precision=precision, weighted=weight is not None, normalize=normalize, keep_weight=keep_weight,
+              out=out, weight_out=weight_out)
+    est = p.choose(method)
+    t0 = time.perf_counter()
+    common = dict(weight=weight, clamp=clamp, min_weight=min_weight, return_weight=True)
+    if est.method == "hybrid" or (est.method == "frequency" and not eng.on_host):
+        blk = (nv, nu) if est.method == "frequency" else (est.params["block"] if block is None else block)
+        res, wres = hybrid.filter(data, filter, blk, limit, out, weight_out=weight_out if keep_weight else None,
+                                  view=view, normalize=normalize, support=K, engine=eng, precision=precision,
+                                  **common)
+    else:
+        if est.method == "spatial":
+            taps_ = taps_for(filter, K, taps)
+            if view is not None:
+                res, wres = ops.render_slice(data, taps_, view, backend=backend, device=device, **common)
+            else:
+                res, wres = ops.convolve(data, taps_, backend=backend, device=device, **common)
+        else:
+            linear = est.method == "frequency"
+            H = filter(tuple(K) if linear else (nt, ns, nv, nu))
+            res, wres = reference.filter_fft(data, H, linear=linear, normalize=normalize, precision=precision,
+                                             workers=os.cpu_count(), **common)
+            del H
+            if view is not None:
+                res, wres = res[view], (None if wres is None else wres[view])
+        res = _store(res, out, "out")
+        if keep_weight and wres is not None:
+            wres = _store(wres, weight_out, "weight_out")
+    if not keep_weight:
+        wres = None
+    info = {"method": est.method, "estimate": asdict(est), "plan": p.table(), "support": tuple(K),
+            "seconds": time.perf_counter() - t0}
+    if view is None:
+        res = like(template, res, wres)
+    extra = ((wres,) if return_weight else ()) + ((info,) if return_info else ())
+    return (res, *extra) if extra else res
+
+
+def _store(res: np.ndarray, out, name: str):
+    """An in-RAM result, or its copy into ``out`` (array, memmap or atomic .npy path), slab by slab."""
+    if out is None:
+        return res
+    return _arrays.write_output(out, res.shape, res.dtype, lambda dst: _arrays.write_all(dst, res), name)
