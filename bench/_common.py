@@ -36,6 +36,32 @@ def _meminfo(key: str) -> int | None:
     return None
 
 
+def _rss() -> int:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def _status(key: str) -> int:
+    """A ``/proc/self/status`` entry (``VmHWM``, ``VmRSS``) in bytes."""
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith(key + ":"):
+                return int(line.split()[1]) * 1024
+    raise KeyError(key)
+
+
+def reset_peak() -> bool:
+    """Reset this process's peak resident set (``VmHWM``) to its current size (Linux
+    ``/proc/self/clear_refs`` 5). Needed because a child's ``ru_maxrss`` (and its ``VmHWM``
+    before a reset) starts from the parent's resident set at ``fork``/``exec``."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
+
+
 def gpu_name() -> str | None:
     """The first NVIDIA GPU's name (nvidia-smi), or None."""
     try:

@@ -69,7 +69,8 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent))
 
-from _common import RESULTS, RunClock, machine, markdown, parser, save_png, slug, write_results  # noqa: E402
+from _common import (RESULTS, RunClock, _rss, _status, machine, markdown, parser, reset_peak,  # noqa: E402
+                     save_png, slug, write_results)
 
 import gpulf  # noqa: E402
 from gpulf import design, fir, metrics, planner, progress, reference, simulate  # noqa: E402
@@ -91,32 +92,6 @@ def parse_shape(s: str) -> tuple[int, ...]:
 
 def sname(shape) -> str:
     return "x".join(map(str, shape))
-
-
-def _rss() -> int:
-    with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
-
-
-def _status(key: str) -> int:
-    """A ``/proc/self/status`` entry (``VmHWM``, ``VmRSS``) in bytes."""
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith(key + ":"):
-                return int(line.split()[1]) * 1024
-    raise KeyError(key)
-
-
-def reset_peak() -> bool:
-    """Reset this process's peak resident set (``VmHWM``) to its current size (Linux
-    ``/proc/self/clear_refs`` 5). Needed because a child's ``ru_maxrss`` (and its ``VmHWM``
-    before a reset) starts from the parent's resident set at ``fork``/``exec``."""
-    try:
-        with open("/proc/self/clear_refs", "w") as f:
-            f.write("5")
-        return True
-    except OSError:
-        return False
 
 
 def fmt_bytes(n) -> str:
@@ -486,20 +461,60 @@ def gpulf_peer_child(args) -> None:
     print(json.dumps({"times": ts, "rss_before": rss0, "hwm": hwm}))
 
 
-def run_peer(args, res, log) -> list[dict]:
+def toolbox_available() -> tuple[str | None, str]:
+    """``(octave, toolbox folder)`` when the toolbox peer can run, else ``(None, why not)``."""
     toolbox = os.environ.get("GPULF_TOOLBOX")
     octave = shutil.which("octave")
     if not octave or not toolbox or not Path(toolbox, "LFBuild4DFreqHyperfan.m").exists():
         msg = ("skipped: " + ("octave is not installed (apt-get install -y octave); " if not octave else "")
                + ("GPULF_TOOLBOX does not point at a Light Field Toolbox checkout" if not toolbox or not
                   Path(toolbox, "LFBuild4DFreqHyperfan.m").exists() else ""))
-        log(f"toolbox peer {msg}")
-        res["peer_note"] = msg
-        return []
-    ver = subprocess.run([octave, "--version"], capture_output=True, text=True).stdout.splitlines()[0]
-    res["octave"] = ver
+        return None, msg
+    return octave, toolbox
+
+
+def run_toolbox(lf: np.ndarray, reps: int, folder: Path, octave: str, toolbox: str) -> dict:
+    """``LFBuild4DFreqHyperfan`` + ``LFFilt4DFFT`` of ``lf`` under Octave, ``reps`` times: the
+    times of both steps (median, min, max), the peak resident set and the output."""
     import scipy.io
 
+    ver = subprocess.run([octave, "--version"], capture_output=True, text=True).stdout.splitlines()[0]
+    mat, out_mat = folder / "lf.mat", folder / "out.mat"
+    scipy.io.savemat(mat, {"LF": lf})
+    script = OCTAVE_SCRIPT.format(toolbox=toolbox, support=Path(toolbox, "SupportFunctions"), shims=HERE / "octave",
+                                  inp=mat, reps=reps, s1=PASSBAND["slope1"], s2=PASSBAND["slope2"],
+                                  bw=PASSBAND["bw"], out=out_mat)
+    t0 = time.perf_counter()
+    with tempfile.TemporaryFile("w+") as so:
+        p = subprocess.Popen([octave, "--no-gui", "--quiet", "--eval", script], stdout=so, stderr=subprocess.STDOUT)
+        _, status, _ = os.wait4(p.pid, 0)
+        so.seek(0)
+        text = so.read()
+    wall = time.perf_counter() - t0
+    if os.waitstatus_to_exitcode(status) != 0 or "GPULF_TIME" not in text:
+        raise RuntimeError(f"octave failed:\n{text[-2000:]}")
+    tt = [tuple(float(x) for x in line.split()[2:4]) for line in text.splitlines() if line.startswith("GPULF_TIME")]
+
+    def tag(name):
+        return next((int(line.split()[1]) for line in text.splitlines() if line.startswith(name)), None)
+
+    thr = tag("GPULF_FFTW_THREADS")
+    mem = (tag("GPULF_HWM") - tag("GPULF_RSS_BEFORE")) * 1024 if tag("GPULF_HWM") else None
+    O = scipy.io.loadmat(out_mat)["O"]
+    row = {"who": f"toolbox LFToolbox under {ver} (FFTW threads {thr})", "octave": ver, "reps": len(tt),
+           "peak_bytes": mem, "wall_s": wall, "output": O[..., 0] if O.ndim == 5 else O}
+    tb = {"design": [a for a, _ in tt], "filter": [b for _, b in tt], "total": [a + b for a, b in tt]}
+    for k, v in tb.items():
+        row[f"{k}_median_s"], row[f"{k}_min_s"], row[f"{k}_max_s"] = statistics.median(v), min(v), max(v)
+    return row
+
+
+def run_peer(args, res, log) -> list[dict]:
+    octave, toolbox = toolbox_available()
+    if octave is None:
+        log(f"toolbox peer {toolbox}")
+        res["peer_note"] = toolbox
+        return []
     folder = Path(tempfile.mkdtemp(prefix="gpulf-bench-peer-", dir=args.work_dir))
     rows = []
     try:
@@ -509,34 +524,12 @@ def run_peer(args, res, log) -> list[dict]:
             r = simulate.render(simulate.demo_scene(geometry={"views": [nt, ns], "size": [nv, nu], "channels": nc}))
             lf = r.observed
             del r
-            mat, npy = folder / "lf.mat", folder / "lf.npy"
-            scipy.io.savemat(mat, {"LF": lf})
+            npy = folder / "lf.npy"
             np.save(npy, lf)
-            out_mat = folder / "out.mat"
-            script = OCTAVE_SCRIPT.format(toolbox=toolbox, support=Path(toolbox, "SupportFunctions"), shims=HERE / "octave",
-                                          inp=mat, reps=args.peer_reps, s1=PASSBAND["slope1"], s2=PASSBAND["slope2"],
-                                          bw=PASSBAND["bw"], out=out_mat)
-            t0 = time.perf_counter()
-            with tempfile.TemporaryFile("w+") as so:
-                p = subprocess.Popen([octave, "--no-gui", "--quiet", "--eval", script], stdout=so, stderr=subprocess.STDOUT)
-                _, status, ru = os.wait4(p.pid, 0)
-                so.seek(0)
-                text = so.read()
-            wall = time.perf_counter() - t0
-            if os.waitstatus_to_exitcode(status) != 0 or "GPULF_TIME" not in text:
-                raise RuntimeError(f"octave failed:\n{text[-2000:]}")
-            tt = [tuple(float(x) for x in line.split()[2:4]) for line in text.splitlines() if line.startswith("GPULF_TIME")]
-            def tag(name):
-                return next((int(line.split()[1]) for line in text.splitlines() if line.startswith(name)), None)
-
-            thr = tag("GPULF_FFTW_THREADS")
-            mem = (tag("GPULF_HWM") - tag("GPULF_RSS_BEFORE")) * 1024 if tag("GPULF_HWM") else None
-            O = scipy.io.loadmat(out_mat)["O"]
-            tb = {"design": [a for a, _ in tt], "filter": [b for _, b in tt], "total": [a + b for a, b in tt]}
-            row = {"shape": sz, "who": f"toolbox LFToolbox under {ver} (FFTW threads {thr})", "reps": len(tt),
-                   "peak_bytes": mem, "wall_s": wall}
-            for k, v in tb.items():
-                row[f"{k}_median_s"], row[f"{k}_min_s"], row[f"{k}_max_s"] = statistics.median(v), min(v), max(v)
+            row = run_toolbox(lf, args.peer_reps, folder, octave, toolbox)
+            O = row.pop("output")
+            res["octave"] = row.pop("octave")
+            row = {"shape": sz, **row}
             rows.append(row)
             log(f"peer {sz}: toolbox design {row['design_median_s']:.3f} s + filter {row['filter_median_s']:.3f} s")
             for workers in sorted({1, os.cpu_count()}):
@@ -556,8 +549,7 @@ def run_peer(args, res, log) -> list[dict]:
                 grow = {"shape": sz, "who": f"gpulf design.hyperfan + reference.filter_fft circular (scipy.fft, {workers} "
                                             f"thread{'s' if workers > 1 else ''})", "reps": len(ts),
                         "peak_bytes": rep["hwm"] - rep["rss_before"],
-                        "max_abs_diff_vs_toolbox": float(np.abs(g.astype(np.float64) - O[..., 0] if O.ndim == 5 else
-                                                                g.astype(np.float64) - O).max())}
+                        "max_abs_diff_vs_toolbox": float(np.abs(g.astype(np.float64) - O).max())}
                 for k, v in gv.items():
                     grow[f"{k}_median_s"], grow[f"{k}_min_s"], grow[f"{k}_max_s"] = statistics.median(v), min(v), max(v)
                 for k in ("design", "filter", "total"):
