@@ -32,6 +32,7 @@ import numpy as np
 
 from . import _arrays, _checks, hybrid, ops, planner, reference
 from ._atomic import atomic_path
+from ._stages import stage
 from . import backends as _backends
 from .backends import base as _backend_base
 from .errors import ParameterError, ParameterTypeError
@@ -417,7 +418,8 @@ def filter(
                 res, wres = ops.convolve(data, taps_, backend=backend, device=device, **common)
         else:
             linear = est.method == "frequency"
-            H = filter(tuple(K) if linear else (nt, ns, nv, nu))
+            with stage("design"):
+                H = filter(tuple(K) if linear else (nt, ns, nv, nu))
             res, wres = reference.filter_fft(data, H, linear=linear, normalize=normalize, precision=precision,
                                              workers=os.cpu_count(), **common)
             del H

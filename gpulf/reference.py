@@ -22,6 +22,7 @@ import numpy as np
 import scipy.fft as sfft
 
 from . import _checks
+from ._stages import stage
 from .errors import ParameterError, ParameterTypeError
 from .lightfield import like, unpack
 from .overlap import linear_size
@@ -78,19 +79,21 @@ def prepare(lf, weight=None, name: str = "lf", dtype: type | None = None):
 
 def normalise(acc: np.ndarray, wacc: np.ndarray | None, clamp: bool, min_weight: float):
     """Divide channel sums by the weight sum; zero (and flag) samples below min_weight."""
-    if wacc is None:
-        out = acc
-        wout = None
-    else:
-        invalid = ~(wacc > min_weight)  # NaN-safe
-        safe = np.where(invalid, 1, wacc)
-        out = acc / safe[..., None]
-        out[invalid] = 0
-        wout = np.where(invalid, 0, wacc).astype(wacc.dtype)
+    with stage("normalise"):
+        if wacc is None:
+            out = acc
+            wout = None
+        else:
+            invalid = ~(wacc > min_weight)  # NaN-safe
+            safe = np.where(invalid, 1, wacc)
+            out = acc / safe[..., None]
+            out[invalid] = 0
+            wout = np.where(invalid, 0, wacc).astype(wacc.dtype)
     if clamp:
-        np.clip(out, 0, 1, out=out)
-        if wout is not None:
-            np.clip(wout, 0, 1, out=wout)
+        with stage("clamp"):
+            np.clip(out, 0, 1, out=out)
+            if wout is not None:
+                np.clip(wout, 0, 1, out=wout)
     return out, wout
 
 
@@ -124,12 +127,16 @@ def _run(x, w, spectra_for, crop, dtype, normalize, clamp, min_weight):
     acc = np.empty(x.shape, dtype=dtype)
     ones = w is None
     for c in range(nchan):
-        xc = x[..., c] if ones else x[..., c] * w
-        acc[..., c] = spectra_for(np.asarray(xc, dtype=dtype))[crop]
+        with stage("weighting"):
+            xc = np.asarray(x[..., c] if ones else x[..., c] * w, dtype=dtype)
+        y = spectra_for(xc)
+        with stage("copies"):
+            acc[..., c] = y[crop]
     if not normalize:
         return normalise(acc, None, clamp, min_weight)
-    wsrc = np.ones(x.shape[:4], dtype=dtype) if ones else np.asarray(w, dtype=dtype)
-    wacc = spectra_for(wsrc)[crop]
+    with stage("weight channel"):
+        wsrc = np.ones(x.shape[:4], dtype=dtype) if ones else np.asarray(w, dtype=dtype)
+        wacc = spectra_for(wsrc)[crop]
     return normalise(acc, wacc, clamp, min_weight)
 
 
@@ -184,8 +191,9 @@ def filter_fft(
     weight : ndarray (Nt, Ns, Nv, Nu), only if ``return_weight``
     """
     lf, weight, template = unpack(lf, weight)
-    x, w, was_4d = prepare(lf, weight)
-    h = _check_H(H)
+    with stage("checks"):
+        x, w, was_4d = prepare(lf, weight)
+        h = _check_H(H)
     linear = _checks.boolean("linear", linear)
     normalize, clamp = _checks.boolean("normalize", normalize), _checks.boolean("clamp", clamp)
     return_weight = _checks.boolean("return_weight", return_weight)
@@ -194,7 +202,8 @@ def filter_fft(
     min_weight = _checks.number("min_weight", min_weight, lo=0)
     n = x.shape[:4]
     if linear:
-        kernel = impulse_response(h, dtype=dtype)
+        with stage("kernel"):
+            kernel = impulse_response(h, dtype=dtype)
         origin = tuple(k // 2 for k in h.shape)
         out, wout = convolve_fft(
             x, kernel, origin, w, normalize=normalize, clamp=clamp, min_weight=min_weight,
@@ -210,15 +219,19 @@ def filter_fft(
         size = h.shape
         # real(ifftn(fftn(x) H)) for any real H equals filtering by its symmetric part, whose
         # half spectrum is all the real FFT needs (a no-op for designed, symmetric H).
-        hs = h.astype(dtype, copy=False)
-        axes = (0, 1, 2, 3)
-        half = size[3] // 2 + 1
-        hh = (hs[..., :half] + np.roll(np.flip(hs, axes), 1, axes)[..., :half]) * dtype(0.5)
+        with stage("half spectrum"):
+            hs = h.astype(dtype, copy=False)
+            axes = (0, 1, 2, 3)
+            half = size[3] // 2 + 1
+            hh = (hs[..., :half] + np.roll(np.flip(hs, axes), 1, axes)[..., :half]) * dtype(0.5)
 
         def spectra_for(a):
-            X = sfft.rfftn(a, s=size, axes=axes, workers=workers)
-            X *= hh
-            return sfft.irfftn(X, s=size, axes=axes, workers=workers)
+            with stage("forward"):
+                X = sfft.rfftn(a, s=size, axes=axes, workers=workers)
+            with stage("product"):
+                X *= hh
+            with stage("inverse"):
+                return sfft.irfftn(X, s=size, axes=axes, workers=workers)
 
         crop = tuple(slice(0, m) for m in n)
         out, wout = _run(x, w, spectra_for, crop, dtype, normalize, clamp, min_weight)
@@ -284,12 +297,16 @@ def convolve_fft(
     n = x.shape[:4]
     size = linear_size(n, k.shape, origin)
     axes = (0, 1, 2, 3)
-    K = sfft.rfftn(k.astype(dtype), s=size, axes=axes, workers=workers)
+    with stage("kernel spectrum"):
+        K = sfft.rfftn(k.astype(dtype), s=size, axes=axes, workers=workers)
 
     def spectra_for(a):
-        X = sfft.rfftn(a, s=size, axes=axes, workers=workers)
-        X *= K
-        return sfft.irfftn(X, s=size, axes=axes, workers=workers)
+        with stage("forward"):
+            X = sfft.rfftn(a, s=size, axes=axes, workers=workers)
+        with stage("product"):
+            X *= K
+        with stage("inverse"):
+            return sfft.irfftn(X, s=size, axes=axes, workers=workers)
 
     crop = tuple(slice(o, o + m) for o, m in zip(origin, n))
     out, wout = _run(x, w, spectra_for, crop, dtype, normalize, clamp, min_weight)
