@@ -50,6 +50,7 @@ __all__ = [
     "combine",
     "selectivity",
     "frequency_axis",
+    "half_spectrum",
     "Passband",
     "passband",
     "OPTIONS",
@@ -155,17 +156,23 @@ def _evaluate(dist: Callable[..., np.ndarray], axes: list[np.ndarray], shape: tu
     return out
 
 
-def _distance(shape: tuple[int, ...], opts: _Options, dist: Callable[..., np.ndarray]) -> np.ndarray:
+def _distance(shape: tuple[int, ...], opts: _Options, dist: Callable[..., np.ndarray],
+              keep: tuple[slice, ...] = ()) -> np.ndarray:
     """Squared distance to the ideal passband over the (possibly extended) frequency domain.
 
     ``dist`` receives one broadcastable coordinate array per dimension and returns ``d2``.
     Returns the array of shape ``shape`` in FFT order: ``d2`` is a pointwise function of the
     coordinates, so building it on FFT-ordered axes equals ``ifftshift`` of the centred one.
+    ``keep`` (a slice per leading axis, e.g. one Nyquist index) evaluates only that part of
+    the grid: the same values as slicing the whole result.
     """
     dt = opts.dtype
     aspect = np.asarray(opts.aspect, dtype=dt)
     box = np.asarray(opts.extent, dtype=dt) * aspect / dt(2)
     base = [np.fft.ifftshift(frequency_axis(n, dt)) * aspect[i] for i, n in enumerate(shape)]
+    if keep:
+        base = [a[k] for a, k in zip(base, tuple(keep) + (slice(None),) * (len(shape) - len(keep)))]
+        shape = tuple(a.size for a in base)
     tiles = [int(math.ceil(float(b))) for b in box] if opts.aliased else [0] * len(shape)
     best = None
     for offset in itertools.product(*(range(t + 1) for t in tiles)):
@@ -234,21 +241,55 @@ def _finish(d2: np.ndarray, bw: float, opts: _Options, symmetric: bool = False) 
     groups = _reflections(h.ndim)
     if symmetric and not opts.aliased:
         for ax in (a for a in range(h.ndim) if h.shape[a] % 2 == 0):
-            # a reflection maps the Nyquist index to itself, so a face maps onto itself
-            index = [slice(None)] * h.ndim
-            index[ax] = h.shape[ax] // 2
-            face = h[tuple(index)]
-            new = face.copy()
-            for g in groups:
-                axes = tuple(b - (b > ax) for b in g if b != ax)
-                if axes:
-                    np.maximum(new, _reflect(face, axes), out=new)
-            face[...] = new
+            _symmetrise_face(h[_at(h.ndim, ax, h.shape[ax] // 2)], ax, groups)
         return h
     sym = h.copy()
     for g in groups:
         np.maximum(sym, _reflect(h, g), out=sym)
     return sym
+
+
+def _at(ndim: int, ax: int, index) -> tuple:
+    """The index tuple selecting ``index`` along ``ax`` of an ``ndim``-array."""
+    return tuple(index if a == ax else slice(None) for a in range(ndim))
+
+
+def _symmetrise_face(face: np.ndarray, ax: int, groups) -> None:
+    """Max a Nyquist face of axis ``ax`` over the reflections, in place (a reflection maps the
+    Nyquist index to itself, so the face, ``ax`` removed, maps onto itself)."""
+    new = face.copy()
+    for g in groups:
+        axes = tuple(b - (b > ax) for b in g if b != ax)
+        if axes:
+            np.maximum(new, _reflect(face, axes), out=new)
+    face[...] = new
+
+
+def _finish_half(shape: tuple[int, ...], d2: np.ndarray, bw: float, opts: _Options, dist) -> np.ndarray:
+    """:func:`_finish` (symmetric) built on the real FFT's half of the last axis only, ``d2``
+    the distance there: equal, bit for bit, to the full build's ``[..., :Nu // 2 + 1]``.
+
+    Off the Nyquist faces the values are pointwise. The faces of even axes are symmetrised
+    in the full build's order; those of ``t, s, v`` over reflections that flip ``u``, so each
+    is evaluated whole (``1 / N`` of the volume), takes the edges the faces before it set,
+    is symmetrised as in the full build, and its half is written back; the ``u`` face lies
+    in the half already.
+    """
+    h = _rolloff(d2, bw, opts)
+    nd, groups = h.ndim, _reflections(h.ndim)
+    done: dict[int, np.ndarray] = {}
+    for ax in (a for a in range(nd) if shape[a] % 2 == 0):
+        if ax == nd - 1:
+            _symmetrise_face(h[_at(nd, ax, shape[ax] // 2)], ax, groups)
+            continue
+        face = _rolloff(_distance(shape, opts, dist, _at(nd - 1, ax, slice(shape[ax] // 2, shape[ax] // 2 + 1))),
+                        bw, opts)[_at(nd, ax, 0)]
+        for b, fb in done.items():  # the common edge, as face b left it (b < ax)
+            face[_at(nd - 1, b, shape[b] // 2)] = fb[_at(nd - 1, ax - 1, shape[ax] // 2)]
+        _symmetrise_face(face, ax, groups)
+        done[ax] = face
+        h[_at(nd, ax, shape[ax] // 2)] = face[..., : h.shape[-1]]
+    return h
 
 
 # --- squared distances (broadcast coordinates P = (t, s, v, u) or (s, u)) -----------------
@@ -320,12 +361,19 @@ def _check_size(func: str, shape: tuple[int, ...], dtype) -> None:
     _checks.fits_in_memory(f"{func}() at shape {shape}", 4.0 * math.prod(shape) * np.dtype(dtype).itemsize)
 
 
-def _build4(func: str, shape, bw: float, dist, opts: Mapping[str, Any]) -> np.ndarray:
-    """A 4D passband whose distance is exactly symmetric (plane, hypercone, Gaussian)."""
+def _build4(func: str, shape, bw: float, dist, opts: Mapping[str, Any], half: bool = False) -> np.ndarray:
+    """A 4D passband whose distance is exactly symmetric (plane, hypercone, Gaussian); with
+    ``half`` only its real-FFT half ``[..., :Nu // 2 + 1]`` (see :func:`half_spectrum`)."""
     shp = _shape(shape, 4)
     o = _options(func, opts, 4)
-    _check_size(func, shp, o.dtype)
-    return _finish(_distance(shp, o, dist), bw, o, symmetric=True)
+    m = shp[3] // 2 + 1
+    if not half:
+        _check_size(func, shp, o.dtype)
+        return _finish(_distance(shp, o, dist), bw, o, symmetric=True)
+    if o.aliased:  # the tiles' symmetry step needs the whole domain
+        return np.ascontiguousarray(_build4(func, shp, bw, dist, opts)[..., :m])
+    _check_size(func, shp[:3] + (m,), o.dtype)
+    return _finish_half(shp, _distance(shp, o, dist, (slice(None),) * 3 + (slice(0, m),)), bw, o, dist)
 
 
 def plane(shape, slope: float, bw: float, **opts) -> np.ndarray:
@@ -347,8 +395,11 @@ def plane(shape, slope: float, bw: float, **opts) -> np.ndarray:
     -------
     H : ndarray, shape (Nt, Ns, Nv, Nu), float32 or float64, FFT order, values in [0, 1].
     """
-    m = _slope("slope", slope)
-    return _build4("plane", shape, _bw("bw", bw), _d2_plane(m), opts)
+    return _plane(shape, slope, bw, opts)
+
+
+def _plane(shape, slope, bw, opts, half: bool = False) -> np.ndarray:
+    return _build4("plane", shape, _bw("bw", bw), _d2_plane(_slope("slope", slope)), opts, half)
 
 
 def _build2(func: str, shape, bw: float, dist, opts: Mapping[str, Any], symmetric: bool) -> np.ndarray:
@@ -418,8 +469,12 @@ def dualfan(shape, slope1: float, slope2: float, bw: float, **opts) -> np.ndarra
     Parameters are as for :func:`fan2d` with a 4D ``shape``; ``aspect`` and ``extent`` take
     4 entries ``(t, s, v, u)``. Returns ``(Nt, Ns, Nv, Nu)`` in FFT order.
     """
+    return _dualfan(shape, slope1, slope2, bw, opts)
+
+
+def _dualfan(shape, slope1, slope2, bw, opts, half: bool = False) -> np.ndarray:
     htv, hsu = _fans(shape, slope1, slope2, bw, opts)
-    return htv * hsu
+    return htv * (hsu[..., : hsu.shape[-1] // 2 + 1] if half else hsu)
 
 
 def hypercone(shape, bw: float, method: str = "rotated", **opts) -> np.ndarray:
@@ -434,8 +489,12 @@ def hypercone(shape, bw: float, method: str = "rotated", **opts) -> np.ndarray:
 
     Other parameters as for :func:`plane`.
     """
+    return _hypercone(shape, bw, method, opts)
+
+
+def _hypercone(shape, bw, method, opts, half: bool = False) -> np.ndarray:
     meth = _checks.choice("method", method, ("rotated", "direct"))
-    return _build4("hypercone", shape, _bw("bw", bw), _d2_hypercone(meth), opts)
+    return _build4("hypercone", shape, _bw("bw", bw), _d2_hypercone(meth), opts, half)
 
 
 def hyperfan(
@@ -452,18 +511,53 @@ def hyperfan(
     Passes the depth range between ``slope1`` and ``slope2``, rejects the rest. Parameters
     as for :func:`dualfan` and :func:`hypercone`; ``hypercone_bw`` defaults to ``bw``.
     """
+    return _hyperfan(shape, slope1, slope2, bw, hypercone_bw, hypercone_method, opts)
+
+
+def _hyperfan(shape, slope1, slope2, bw, hypercone_bw, hypercone_method, opts, half: bool = False) -> np.ndarray:
     bw = _bw("bw", bw)
     hbw = bw if hypercone_bw is None else _bw("hypercone_bw", hypercone_bw)
     htv, hsu = _fans(shape, slope1, slope2, bw, opts)  # checks everything before the 4D build
-    h = hypercone(shape, hbw, method=hypercone_method, **opts)
+    h = _hypercone(shape, hbw, hypercone_method, opts, half)
     h *= htv  # in place, broadcast: no 4D dual-fan array
-    h *= hsu
+    h *= hsu[..., : h.shape[-1]]
     return h
 
 
 def gaussian(shape, bw: float, **opts) -> np.ndarray:
     """4D Gaussian lowpass baseline: ``d2 = |Omega|^2`` (-3 dB at radius ``bw``)."""
-    return _build4("gaussian", shape, _bw("bw", bw), _d2_gaussian, opts)
+    return _gaussian(shape, bw, opts)
+
+
+def _gaussian(shape, bw, opts, half: bool = False) -> np.ndarray:
+    return _build4("gaussian", shape, _bw("bw", bw), _d2_gaussian, opts, half)
+
+
+def half_spectrum(passband, shape) -> np.ndarray:
+    """The half of a 4D passband that a real FFT uses: ``H[..., :Nu // 2 + 1]`` of
+    ``H = passband(shape)``, built directly, in about half the time and memory of ``H``.
+
+    Parameters
+    ----------
+    passband : Passband or callable ``shape -> H``
+        A :class:`Passband` is built on the half grid (its values equal the whole build's,
+        bit for bit: the formulas are pointwise and the symmetry step is done on the Nyquist
+        faces, whole where it needs them; aliased components fall back to the whole build);
+        any other callable is called for the whole ``H`` and cut.
+    shape : (Nt, Ns, Nv, Nu)
+
+    Returns
+    -------
+    ndarray, shape (Nt, Ns, Nv, Nu // 2 + 1), FFT order: since every designed ``H`` is
+    Hermitian-symmetric, ``irfftn(rfftn(x) * half_spectrum(pb, x.shape), x.shape)`` filters
+    ``x`` exactly as ``ifftn(fftn(x) * pb(x.shape))`` does.
+    """
+    shp = _shape(shape, 4)
+    if isinstance(passband, Passband):
+        return _HALF[passband.kind](shp, **passband.params, opts=passband.options, half=True)
+    if not callable(passband):
+        raise ParameterTypeError(f"passband must be a Passband or a callable shape -> H, got {type(passband).__name__}")
+    return np.ascontiguousarray(np.asarray(passband(shp))[..., : shp[3] // 2 + 1])
 
 
 def combine(*hs: np.ndarray) -> np.ndarray:
@@ -510,6 +604,17 @@ _KINDS: dict[str, tuple[Callable[..., np.ndarray], tuple[str, ...]]] = {
     "hypercone": (hypercone, ("bw", "method")),
     "hyperfan": (hyperfan, ("slope1", "slope2", "bw", "hypercone_bw", "hypercone_method")),
     "gaussian": (gaussian, ("bw",)),
+}
+
+
+#: The builders of :func:`half_spectrum`, by kind (the public builders' parameters).
+_HALF: dict[str, Callable[..., np.ndarray]] = {
+    "plane": lambda shp, slope, bw, opts, half: _plane(shp, slope, bw, opts, half),
+    "dualfan": lambda shp, slope1, slope2, bw, opts, half: _dualfan(shp, slope1, slope2, bw, opts, half),
+    "hypercone": lambda shp, bw, opts, half, method="rotated": _hypercone(shp, bw, method, opts, half),
+    "hyperfan": lambda shp, slope1, slope2, bw, opts, half, hypercone_bw=None, hypercone_method="rotated":
+        _hyperfan(shp, slope1, slope2, bw, hypercone_bw, hypercone_method, opts, half),
+    "gaussian": lambda shp, bw, opts, half: _gaussian(shp, bw, opts, half),
 }
 
 

@@ -272,3 +272,44 @@ def test_bad_input_is_refused_with_named_parameter(call, exc, words):
 
 def test_five_tuple_shape_ignores_channels():
     np.testing.assert_array_equal(design.plane((3, 3, 4, 4, 3), 0.5, 0.1), design.plane((3, 3, 4, 4), 0.5, 0.1))
+
+
+HALF_CASES = [
+    ("hyperfan", {"slope1": 0, "slope2": 2, "bw": 0.035}),
+    ("hyperfan", {"slope1": -1, "slope2": 0.5, "bw": 0.1, "hypercone_bw": 0.05, "hypercone_method": "direct"}),
+    ("plane", {"slope": 0.7, "bw": 0.1, "precision": "double", "rolloff": "butter"}),
+    ("hypercone", {"bw": 0.03, "aspect": (1, 1, 0.5, 0.5)}),
+    ("gaussian", {"bw": 0.2}),
+    ("dualfan", {"slope1": 0, "slope2": 1.4, "bw": 0.05}),
+    ("hyperfan", {"slope1": 0, "slope2": 1, "bw": 0.1, "aliased": True, "extent": (2, 2, 1, 1)}),
+]
+
+
+@pytest.mark.parametrize("kind, params", HALF_CASES)
+@pytest.mark.parametrize("shape", [(4, 6, 8, 10), (5, 5, 7, 9), (6, 4, 9, 8), (3, 5, 8, 7), (2, 2, 2, 2), (1, 2, 3, 4)])
+def test_half_spectrum_is_the_whole_builds_half_bit_for_bit(kind, params, shape):
+    """Built on the real FFT's half grid (the Nyquist faces whole where the symmetry step
+    needs them), the values are exactly the whole build's first Nu // 2 + 1 columns."""
+    pb = design.passband(kind, **params)
+    half = design.half_spectrum(pb, shape)
+    assert half.shape == (*shape[:3], shape[3] // 2 + 1) and half.flags.c_contiguous
+    assert np.array_equal(half, pb(shape)[..., : shape[3] // 2 + 1])
+
+
+def test_half_spectrum_of_any_callable_and_its_memory():
+    shape = (9, 9, 64, 64)
+    fn = design.passband("plane", slope=0.5, bw=0.1)
+    assert np.array_equal(design.half_spectrum(lambda s: fn(s), shape), fn(shape)[..., :33])
+    with pytest.raises(ParameterTypeError, match="passband must be a Passband or a callable"):
+        design.half_spectrum("plane", shape)
+    hf = design.passband("hyperfan", slope1=0, slope2=1, bw=0.05)
+    tracemalloc.start()
+    try:
+        design.half_spectrum(hf, shape)
+        half_peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.reset_peak()
+        hf(shape)
+        whole_peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert half_peak < 0.65 * whole_peak
