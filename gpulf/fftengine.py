@@ -14,6 +14,12 @@ transform only the rows that are kept. This is exactly ``irfftn(rfftn(x, s) * K,
 (the transforms along different axes commute) at about half the operations, and the inverse
 works in place, so the peak is about two spectra instead of four.
 
+:meth:`Engine.filter` is the whole product, the one operation both the frequency method
+(:mod:`gpulf.reference`, the whole light field) and the hybrid's blocks
+(:mod:`gpulf.hybrid`) run: a trailing axis of the input (the colour channels) is batched
+into the same transforms, single precision stays single, and the stages are marked for
+profiling (:mod:`gpulf._stages`).
+
 Optional engines import lazily; asking for one that is not installed raises
 :class:`~gpulf.errors.MissingDependencyError` naming the extra.
 """
@@ -27,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from . import _checks
+from ._stages import stage
 from .errors import BackendError, MissingDependencyError, ParameterTypeError, missing_extra
 
 __all__ = ["Engine", "get_engine", "available_engines", "ENGINES"]
@@ -96,19 +103,45 @@ class Engine:
         return _smooth_len(n, (2, 3, 5))
 
     # -- transforms --------------------------------------------------------------------
+    def filter(self, a: Any, spectrum: Any, shape: Sequence[int], crop: Sequence[slice]) -> Any:
+        """``irfftn(rfftn(a, shape) * spectrum, shape)[crop]`` over the first four axes.
+
+        Parameters
+        ----------
+        a : host ndarray or engine array, (Lt, Ls, Lv, Lu) or (Lt, Ls, Lv, Lu, C), ``L <= shape``
+            A fifth axis (channels) is batched: every channel goes through the same
+            transforms and the same spectrum.
+        spectrum : engine array, (Ft, Fs, Fv, Fu // 2 + 1), real or complex
+            The filter's half spectrum (a kernel's ``rfftn``, or a passband's half).
+        shape, crop : the transform size ``F`` and the part of the inverse to keep (4 slices)
+
+        Returns
+        -------
+        engine array, the cropped shape (and the channels), real
+        """
+        with stage("forward"):
+            X = self.rfftn(a, shape)
+        with stage("product"):
+            if spectrum.dtype.kind == "f" and X.flags.c_contiguous:  # scales re and im alike: a real product
+                X.view(spectrum.dtype).reshape(X.shape[:4] + (-1,))[...] *= spectrum[..., None]
+            else:
+                X *= spectrum if X.ndim == 4 else spectrum[..., None]
+        with stage("inverse"):
+            return self.irfftn(X, shape, crop)
+
     def rfftn(self, a: Any, shape: Sequence[int]) -> Any:
         """Spectrum of a real 4D array zero-padded at the high end to ``shape``.
 
         Parameters
         ----------
-        a : host ndarray or engine array, shape (Lt, Ls, Lv, Lu), float32 or float64, ``L <= shape``
-            Host arrays are uploaded first.
+        a : host ndarray or engine array, shape (Lt, Ls, Lv, Lu[, C]), float32 or float64, ``L <= shape``
+            Host arrays are uploaded first; a fifth axis is a batch (not transformed).
         shape : 4 ints
             Transform size ``F``.
 
         Returns
         -------
-        engine array, shape (Ft, Fs, Fv, Fu // 2 + 1), complex
+        engine array, shape (Ft, Fs, Fv, Fu // 2 + 1[, C]), complex
             ``rfftn(a, s=shape)``.
         """
         x = self._rfft(self.upload(a), shape[3], 3)
@@ -121,7 +154,7 @@ class Engine:
 
         Parameters
         ----------
-        X : engine array, shape (Ft, Fs, Fv, Fu // 2 + 1), complex
+        X : engine array, shape (Ft, Fs, Fv, Fu // 2 + 1[, C]), complex
         shape : 4 ints
             Transform size ``F`` (``Fu`` resolves the real axis' length).
         crop : 4 slices
@@ -129,13 +162,13 @@ class Engine:
 
         Returns
         -------
-        engine array of the cropped shape, real
+        engine array of the cropped shape (and the batch axis), real
         """
         x = X
         for ax in _INVERSE_C2C:
             x = self._ifft(x, ax)
             x = x[(slice(None),) * ax + (crop[ax],)]
-        return self._irfft(x, shape[3], 3)[..., crop[3]]
+        return self._irfft(x, shape[3], 3)[:, :, :, crop[3]]
 
     def rfft2(self, a: Any, shape: Sequence[int]) -> Any:
         """2D spectra over the last two axes of a real array zero-padded to ``shape``
@@ -274,7 +307,7 @@ class CupyEngine(Engine):
 
     def upload(self, a):
         with self._dev:
-            return self._cp.asarray(a)
+            return self._cp.asarray(np.ascontiguousarray(a) if isinstance(a, np.ndarray) else a)
 
     def download(self, a):
         with self._dev:
@@ -377,19 +410,33 @@ class VkfftEngine(Engine):
     def fast_len(self, n, real=False):
         return _smooth_len(n, (2, 3, 5, 7, 11, 13), even=real)
 
+    # A batch (channel) axis goes first on the device: VkFFT's real transforms run along the
+    # last axis, batched over the leading ones.
     def rfftn(self, a, shape):
         host = a if isinstance(a, np.ndarray) else self.download(a)
-        padded = np.zeros(tuple(shape), dtype=host.dtype)
-        padded[tuple(slice(0, m) for m in host.shape)] = host
+        batch = host.shape[4:]
+        padded = np.zeros(batch + tuple(shape), dtype=host.dtype)
+        padded[(...,) + tuple(slice(0, m) for m in host.shape[:4])] = np.moveaxis(host, 4, 0) if batch else host
         X = self._vk.rfftn(self.upload(padded), ndim=1)
         for ax in _FORWARD_C2C:
-            X = self._vk.fftn(X, X, axes=(ax,))
+            X = self._vk.fftn(X, X, axes=(ax + len(batch),))
         return X
 
     def irfftn(self, X, shape, crop):
+        batch = X.ndim - 4
         for ax in _INVERSE_C2C:
-            X = self._vk.ifftn(X, X, axes=(ax,))
-        return self.download(self._vk.irfftn(X, ndim=1))[tuple(crop)]  # cropped on the host
+            X = self._vk.ifftn(X, X, axes=(ax + batch,))
+        x = self.download(self._vk.irfftn(X, ndim=1))[(...,) + tuple(crop)]  # cropped on the host
+        return np.moveaxis(x, 0, 4) if batch else x
+
+    def filter(self, a, spectrum, shape, crop):
+        with stage("forward"):
+            X = self.rfftn(a, shape)
+        with stage("product"):
+            for x in (X,) if X.ndim == 4 else (X[i] for i in range(X.shape[0])):
+                x *= spectrum  # pyopencl arrays do not broadcast: one channel at a time
+        with stage("inverse"):
+            return self.irfftn(X, shape, crop)
 
 
 def _pick_opencl_device(cl, platform, device):

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from . import _arrays, _checks, hybrid, ops, planner, reference
+from . import _arrays, _checks, design, hybrid, ops, planner, reference
 from ._atomic import atomic_path
 from ._stages import stage
 from . import backends as _backends
@@ -216,9 +216,9 @@ def _support(filter, shape, support) -> tuple[int, ...]:
 def _plan(shape, itemsize, mapped, K, output, limit, taps, eng, backend, device, *, precision, weighted, normalize,
           keep_weight, out, weight_out) -> planner.Plan:
     nt, ns, nv, nu, nc = shape
-    ntaps = planner.tap_count(taps, K)
     views = 1 if output == "slice" else nt * ns
     r = rates(eng, backend, device)
+    ntaps = 1 if K is None else planner.tap_count(taps, K)
     chunks = _backend_base.view_chunks(0, views, nv * nu, max(1, ntaps) * (nc + 1), gpu=r.spatial_gpu, channels=nc)
     return planner.plan(
         shape, K, output, limit, taps, rates=r, engine=eng, precision=precision, in_itemsize=itemsize,
@@ -396,7 +396,8 @@ def filter(
     keep_weight = return_weight or weight_out is not None or (template is not None and view is None)
     eng = get_engine(engine)
     limit = planner.limit_bytes(memory_limit)
-    K = _support(filter, src.shape, support)
+    # the circular method needs no kernel support: a call that names it estimates only it
+    K = None if method == "circular" and support is None else _support(filter, src.shape, support)
     output = "full" if view is None else "slice"
     p = _plan(src.shape, src.dtype.itemsize, isinstance(src, np.memmap), K, output, limit, taps, eng, backend, device,
               precision=precision, weighted=weight is not None, normalize=normalize, keep_weight=keep_weight,
@@ -417,11 +418,19 @@ def filter(
             else:
                 res, wres = ops.convolve(data, taps_, backend=backend, device=device, **common)
         else:
-            linear = est.method == "frequency"
-            with stage("design"):
-                H = filter(tuple(K) if linear else (nt, ns, nv, nu))
-            res, wres = reference.filter_fft(data, H, linear=linear, normalize=normalize, precision=precision,
-                                             workers=os.cpu_count(), **common)
+            fopts = dict(normalize=normalize, precision=precision, engine=eng, **common)
+            if est.method == "frequency":
+                with stage("design"):
+                    H = filter(tuple(K))
+                res, wres = reference.filter_fft(data, H, linear=True, **fopts)
+            elif isinstance(filter, design.Passband):  # the half spectrum a real transform needs, built as such
+                with stage("design"):
+                    H = design.half_spectrum(filter, (nt, ns, nv, nu))
+                res, wres = reference.filter_half(data, H, **fopts)
+            else:
+                with stage("design"):
+                    H = filter((nt, ns, nv, nu))
+                res, wres = reference.filter_fft(data, H, **fopts)
             del H
             if view is not None:
                 res, wres = res[view], (None if wres is None else wres[view])
@@ -430,7 +439,7 @@ def filter(
             wres = _store(wres, weight_out, "weight_out")
     if not keep_weight:
         wres = None
-    info = {"method": est.method, "estimate": asdict(est), "plan": p.table(), "support": tuple(K),
+    info = {"method": est.method, "estimate": asdict(est), "plan": p.table(), "support": None if K is None else tuple(K),
             "seconds": time.perf_counter() - t0}
     if view is None:
         res = like(template, res, wres)

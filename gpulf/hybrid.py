@@ -29,7 +29,8 @@ from .errors import ParameterTypeError, ResourceError
 from .fftengine import Engine, get_engine
 from .fir import design_kernel, kernel_support
 from .lightfield import like, unpack
-from .reference import normalise, prepare
+from ._stages import stage
+from .reference import BoxWeight, normalise, prepare
 
 __all__ = ["filter", "fft_shape"]
 
@@ -122,8 +123,9 @@ def filter(
         Also return the filtered weight (Nt, Ns, Nv, Nu), in RAM unless ``weight_out`` says
         otherwise (None if not ``normalize``).
     return_info : bool
-        Also return a dict: engine, block, fft_shape, support, blocks, seconds, the memory
-        estimate.
+        Also return a dict: engine, block, batch (channels per transform: all of them when
+        that fits the memory limit at this block, else one), fft_shape, support, blocks,
+        seconds, the memory estimate.
 
     Returns
     -------
@@ -180,7 +182,8 @@ def filter(
             )
     else:
         blk = _block_arg(block, shape4)
-    fp = planner.hybrid_footprint(src.shape, K, blk, eng, **fp_kw)
+    batch = planner.hybrid_batch(src.shape, K, blk, limit, eng, device_limit=dev_limit, **fp_kw)
+    fp = planner.hybrid_footprint(src.shape, K, blk, eng, batch=batch, **fp_kw)
     if fp["host"] > limit or (dev_limit is not None and fp["device"] > dev_limit):
         raise ResourceError(
             f"block {blk} needs about {planner.format_bytes(fp['host'])} of memory"
@@ -194,8 +197,8 @@ def filter(
     def fill(target, wtarget=None):
         dst = target.reshape(full)  # a view: one view's (Nv, Nu, C), or no channel axis
         wdst = None if wtarget is None else wtarget.reshape(full[:4])
-        _run(src=src, dst=dst, wdst=wdst, view=view, builder=builder, K=K, blk=blk, eng=eng, w=w, dtype=dtype,
-             normalize=normalize, clamp=clamp, min_weight=min_weight)
+        _run(src=src, dst=dst, wdst=wdst, view=view, builder=builder, K=K, blk=blk, batch=batch, eng=eng, w=w,
+             dtype=dtype, normalize=normalize, clamp=clamp, min_weight=min_weight)
 
     targets = [(out, out_shape, dtype, "out")] + ([(weight_out, w_shape, dtype, "weight_out")] if want_weight else [])
     try:
@@ -203,7 +206,7 @@ def filter(
     finally:
         eng.release()
     info = {
-        **eng.describe(), "block": blk, "fft_shape": fp["fft_shape"], "support": K,
+        **eng.describe(), "block": blk, "batch": batch, "fft_shape": fp["fft_shape"], "support": K,
         "halo": tuple(k // 2 for k in K), "blocks": math.ceil(nv / blk[0]) * math.ceil(nu / blk[1]),
         "seconds": time.perf_counter() - t0, "memory_estimate": fp["host"], "device_memory_estimate": fp["device"],
     }
@@ -214,66 +217,63 @@ def filter(
     return res[0] if len(res) == 1 else res
 
 
-def _spectrum(eng: Engine, a: np.ndarray, F, Kf):
-    X = eng.rfftn(a if eng.on_host else np.ascontiguousarray(a), F)
-    X *= Kf
-    return X
-
-
-def _run(*, src, dst, wdst, view, builder, K, blk, eng, w, dtype, normalize, clamp, min_weight):
-    """Every block: read its tile, transform, multiply, invert the kept part, normalise,
-    write. ``dst`` (and ``wdst``) have the shape (Nt', Ns', Nv, Nu, C) of what is kept: all
-    views, or the one ``view`` (Nt' = Ns' = 1)."""
+def _run(*, src, dst, wdst, view, builder, K, blk, batch, eng, w, dtype, normalize, clamp, min_weight):
+    """Every block: read its tile, filter it (:meth:`Engine.filter`: ``batch`` channels per
+    transform), normalise by the filtered weight (of a uniform weight: :class:`BoxWeight`,
+    no transform), write. ``dst`` (and ``wdst``) have the shape (Nt', Ns', Nv, Nu, C) of what
+    is kept: all views, or the one ``view`` (Nt' = Ns' = 1)."""
     nt, ns, nv, nu, nc = src.shape
-    kernel, _ = design_kernel(builder, K, dtype)
+    with stage("kernel"):
+        kernel, origin = design_kernel(builder, K, dtype)
     F = fft_shape(src.shape, K, blk, eng)
-    Kf = eng.rfftn(_fold(kernel, F), F)
+    with stage("kernel spectrum"):
+        Kf = eng.rfftn(_fold(kernel, F), F)
+        box = BoxWeight(kernel, origin, (nt, ns, nv, nu), dtype) if normalize else None
     del kernel
     src_pages, dst_pages = _arrays.Pages(src), _arrays.Pages(dst)
     w_pages, wdst_pages = _arrays.Pages(w), _arrays.Pages(wdst)
     # t, s: one block of the whole extent; outputs sit at index o (the tile starts at 0)
-    t_keep, s_keep = (slice(0, nt), slice(0, ns)) if view is None else (slice(view[0], view[0] + 1),
-                                                                      slice(view[1], view[1] + 1))
-    crop_ts = [slice(k // 2 + r.start, k // 2 + r.stop) for k, r in ((K[0], t_keep), (K[1], s_keep))]
-    lead = dst.shape[:2]
+    keep = (slice(0, nt), slice(0, ns)) if view is None else (slice(view[0], view[0] + 1),
+                                                              slice(view[1], view[1] + 1))
+    crop_ts = [slice(k // 2 + r.start, k // 2 + r.stop) for k, r in zip(K[:2], keep)]
     todo = [(v, u) for v in overlap.blocks(nv, blk[0]) for u in overlap.blocks(nu, blk[1])]
-    shared_weight = None
     for (v0, v1), (u0, u1) in progress.progress(todo, total=len(todo), desc="hybrid", unit="block"):
         av, ev, _ = overlap.tile(v0, v1, nv, K[2])
         au, eu, _ = overlap.tile(u0, u1, nu, K[3])
         sl = (slice(av, ev), slice(au, eu))
-        raw = _arrays.read_slab(src, src_pages, sl)
-        wt = _arrays.read_slab(w, w_pages, sl) if w is not None else None
-        x, wx, _ = prepare(raw, wt, dtype=dtype)
-        if wx is not None:
-            wx = wx.astype(dtype, copy=False)  # a float32 weight must not make double transforms single
-        del raw, wt
+        with stage("read"):
+            raw = _arrays.read_slab(src, src_pages, sl)
+            wt = _arrays.read_slab(w, w_pages, sl) if w is not None else None
+            x, wx, _ = prepare(raw, wt, dtype=dtype)
+            if wx is not None:
+                wx = wx.astype(dtype, copy=False)  # a float32 weight must not make double transforms single
+            del raw, wt
         crop = (*crop_ts, slice(v0 + K[2] // 2 - av, v1 + K[2] // 2 - av),
                 slice(u0 + K[3] // 2 - au, u1 + K[3] // 2 - au))
-        acc = np.empty((*lead, v1 - v0, u1 - u0, nc), dtype)
-        for c in range(nc):
-            a = x[..., c] if wx is None else x[..., c] * wx
-            acc[..., c] = eng.download(eng.irfftn(_spectrum(eng, a, F, Kf), F, crop))
-            del a
-        del x
+        if batch >= nc:
+            a = x if wx is None else x * wx[..., None]
+            del x
+            acc = eng.download(eng.filter(a, Kf, F, crop))
+        else:
+            acc = np.empty((*dst.shape[:2], v1 - v0, u1 - u0, nc), dtype)
+            for c in range(nc):
+                a = x[..., c] if wx is None else x[..., c] * wx
+                acc[..., c] = eng.download(eng.filter(a, Kf, F, crop))
+            del x
+        del a
         wacc = None
         if normalize:
-            # every block whose tile lies wholly inside the image filters the same ones
-            interior = wx is None and (ev - av, eu - au) == (v1 - v0 + K[2] - 1, u1 - u0 + K[3] - 1)
-            if interior and shared_weight is not None and shared_weight.shape == acc.shape[:4]:
-                wacc = shared_weight
+            if wx is None:  # no weight, nothing missing: the tile's ones filtered, from the table
+                with stage("weight"):
+                    wacc = box((*keep, slice(v0, v1), slice(u0, u1)))
             else:
-                wsrc = np.ones((nt, ns, ev - av, eu - au), dtype) if wx is None else wx
-                # a copy: the cropped view would keep the whole inverse transform alive
-                wacc = np.ascontiguousarray(eng.download(eng.irfftn(_spectrum(eng, wsrc, F, Kf), F, crop)))
-                del wsrc
-                if interior:
-                    shared_weight = wacc
+                wacc = eng.download(eng.filter(wx, Kf, F, crop))
         del wx
-        res, wres = normalise(acc, wacc, clamp, min_weight)
-        del acc
-        out_sl = (slice(v0, v1), slice(u0, u1))
-        _arrays.write_slab(dst, dst_pages, out_sl, res)
-        if wdst is not None:
-            _arrays.write_slab(wdst, wdst_pages, out_sl, wres)
-        del res, wres, wacc  # before the next tile is read
+        res, wres = normalise(acc, wacc, clamp, min_weight, in_place=True)
+        del acc, wacc
+        with stage("write"):
+            out_sl = (slice(v0, v1), slice(u0, u1))
+            _arrays.write_slab(dst, dst_pages, out_sl, res)
+            if wdst is not None:
+                _arrays.write_slab(wdst, wdst_pages, out_sl, wres)
+        del res, wres  # before the next tile is read

@@ -50,7 +50,8 @@ from .fftengine import Engine, get_engine
 __all__ = [
     "plan", "Plan", "Estimate", "Rates", "METHODS", "OUTPUTS", "method_name", "parse_bytes", "format_bytes",
     "available_memory", "limit_bytes", "tap_count", "frequency_footprint", "frequency_seconds",
-    "circular_footprint", "circular_seconds", "hybrid_footprint", "hybrid_flops", "hybrid_seconds",
+    "circular_footprint", "circular_seconds", "hybrid_footprint", "hybrid_flops", "hybrid_seconds", "hybrid_batch",
+    "box_weight_bytes",
     "spatial_footprint", "spatial_seconds", "best_block", "smallest_block",
 ]
 
@@ -62,12 +63,16 @@ OUTPUTS = ("slice", "full")
 _RENAMED = {"spatial-slice": "spatial", "spatial-full": "spatial", "fft": "frequency", "toolbox": "circular"}
 #: Share of the available physical memory a call may use by default.
 DEFAULT_FRACTION = 0.8
-#: Peak bytes per kernel sample of designing ``H`` and its impulse response (measured with
-#: tracemalloc for every passband kind: 4 for H, 40 for the float64 inverse DFT).
-DESIGN_BYTES = 44
-#: Peak bytes per sample of designing ``H`` alone at the light field's size (the circular
-#: method): H itself and the builders' per-slab temporaries (tracemalloc: 4.0 to 4.6).
+#: Peak bytes per kernel sample of designing the kernel (:func:`gpulf.fir.design_kernel`):
+#: ``H`` and its impulse response (``H_BYTES + IMPULSE_BYTES``).
+DESIGN_BYTES = 27
+#: Peak bytes per sample of designing ``H`` alone (or its half): H itself and the builders'
+#: per-slab temporaries (tracemalloc: 4.0 to 4.6).
 H_BYTES = 5
+#: Peak bytes per kernel sample of its impulse response beside ``H``: the float64 half
+#: spectrum, its complex copy for the real inverse, the inverse and its shifted copy
+#: (tracemalloc: 20.9).
+IMPULSE_BYTES = 22
 #: Peak bytes per kernel sample of designing the kernel and turning it into sorted sparse
 #: taps (np.nonzero's four int64 index arrays, the offsets, the sort; tracemalloc: 168-188).
 TAP_DESIGN_BYTES = 192
@@ -85,17 +90,20 @@ HEAP_THRESHOLD = 32 * 2**20
 #: Elementwise passes of the time model (:class:`Rates`, ``stream``), per sample and channel
 #: unless stated, counted from the code and fitted to runs on the development machine
 #: (bench/memory.py prints the estimates beside the measured times).
-FREQUENCY_PASSES = 12.0
-CIRCULAR_PASSES = 16.0
+#: frequency: the checks, the uniform weight's spread, the normalisation into a new array,
+#: the clamp (the product over the padded spectrum is in the flops)
+FREQUENCY_PASSES = 8.0
+#: circular: the checks, the normalisation and the clamp, in place
+CIRCULAR_PASSES = 5.0
 #: per tile sample and channel
 HYBRID_PASSES = 8.0
 #: per input sample and channel (checks, the contiguous float32 copy)
 SPATIAL_PASSES = 4.0
 #: float32 passes per passband sample of a passband's design
 DESIGN_PASSES = 16.0
-#: complex128 passes per kernel sample and log2 of its size: the impulse response (NumPy's
-#: single-threaded float64 inverse DFT)
-IMPULSE_PASSES = 2.0
+#: complex128 passes per kernel sample and log2 of its size: the impulse response (the real
+#: float64 inverse of the half spectrum, on every core)
+IMPULSE_PASSES = 1.0
 #: 8-byte passes per kernel sample and log2 of its size: the sparse taps (their checks and
 #: sorts, by offset and by magnitude)
 TAP_DESIGN_PASSES = 30.0
@@ -287,29 +295,57 @@ def _block_sizes(shape, support, block, eng):
     return (bv, bu), overlap.fft_shape((nt, ns, nv, nu), support, (bv, bu), eng)
 
 
+def _chain(lengths: Sequence[int], F: Sequence[int], kept: Sequence[int], cb: int, rb: int) -> tuple[int, int]:
+    """Peak bytes of the engine's forward and inverse passes (:mod:`gpulf.fftengine`) for an
+    input of ``lengths`` (Lt, Ls, Lv, Lu) at transform size ``F``, keeping ``kept`` (Kt', Ks',
+    Kv', Ku') of the inverse, per channel: the forward's real pass makes a new spectrum, each
+    padded pass a bigger one beside its input (a pass that pads nothing runs in place); the
+    inverse runs in place and crops as it goes, its last (real) pass making the output
+    beside the spectrum."""
+    lt, ls, lv, _ = lengths
+    ft, fs, fv, fu = F
+    fh = fu // 2 + 1
+    u, v, s_, t = lt * ls * lv * fh, lt * ls * fv * fh, lt * fs * fv * fh, ft * fs * fv * fh
+    fwd = max(u, u + v if lv != fv else v, v + s_ if ls != fs else s_, s_ + t if lt != ft else t)
+    return cb * fwd, cb * t + rb * kept[0] * kept[1] * kept[2] * fu
+
+
 def hybrid_flops(shape: Sequence[int], support: Sequence[int], block: Sequence[int],
-                 engine: Engine | str | None = None, *, normalize: bool = True, view: bool = False) -> float:
+                 engine: Engine | str | None = None, *, normalize: bool = True, view: bool = False,
+                 weighted: bool = False) -> float:
     """Flops of :func:`gpulf.hybrid.filter`: every block (edge tiles are shorter), every
-    channel, the weight once for all interior blocks (they share it), and the kernel's
-    forward transform. ``view``: one output view is kept (the inverse is pruned to it)."""
+    channel, the weight too if one is given (a uniform weight's filtered value needs no
+    transform), and the kernel's forward transform. ``view``: one output view is kept (the
+    inverse is pruned to it)."""
     eng = get_engine(engine)
     nt, ns, nv, nu, nc = _shape5(shape)
     kv, ku = support[2], support[3]
     (bv, bu), F = _block_sizes(shape, support, block, eng)
-    nbv, lsum, intv, _ = _axis_blocks(nv, bv, kv)
-    nbu, _, intu, _ = _axis_blocks(nu, bu, ku)
+    nbv, lsum, _, _ = _axis_blocks(nv, bv, kv)
+    nbu, _, _, _ = _axis_blocks(nu, bu, ku)
     kept = (1, 1) if view else (nt, ns)
     # _block_flops is affine in (lv, bv): sum over the grid of blocks in closed form
     const = _block_flops((nt, ns), kept, 0, 0, F)
     slope_l = _block_flops((nt, ns), kept, 1, 0, F) - const
     slope_b = _block_flops((nt, ns), kept, 0, 1, F) - const
     every = nbv * nbu * const + nbu * (slope_l * lsum + slope_b * nv)
-    total = nc * every
-    if normalize:
-        inner = intv * intu
-        one_inner = const + slope_l * (bv + kv - 1) + slope_b * bv
-        total += every - inner * one_inner + (one_inner if inner else 0)
+    total = (nc + (1 if normalize and weighted else 0)) * every
     return total + _forward_flops(support[0], support[1], kv, F)  # + the kernel spectrum
+
+
+@functools.lru_cache(maxsize=4096)
+def _box_classes(n: int, k: int, o: int) -> int:
+    """Distinct tap ranges of one axis in :class:`gpulf.reference.BoxWeight`'s table."""
+    return len({(min(max(p + o - n + 1, 0), k), max(min(max(p + o + 1, 0), k), min(max(p + o - n + 1, 0), k)))
+                for p in range(n)})
+
+
+def box_weight_bytes(shape: Sequence[int], support: Sequence[int], itemsize: int = 4) -> tuple[int, int]:
+    """(peak while built, kept) bytes of :class:`gpulf.reference.BoxWeight`: the float64
+    summed-area table of the kernel, its float64 table of sums (and a corner's gather), the
+    kept table in the compute type."""
+    q = math.prod(_box_classes(n, k, k // 2) for n, k in zip(_shape5(shape)[:4], support))
+    return 8 * math.prod(k + 1 for k in support) + 16 * q + itemsize * q, itemsize * q
 
 
 def hybrid_footprint(
@@ -327,6 +363,7 @@ def hybrid_footprint(
     weight_in_memory: bool = True,
     input_mapped: bool = False,
     view: bool = False,
+    batch: int = 1,
 ) -> dict[str, Any]:
     """Peak memory of :func:`gpulf.hybrid.filter`, from the arrays it allocates (bytes).
 
@@ -336,39 +373,41 @@ def hybrid_footprint(
     support, block : kernel support ``K`` and block ``(Bv, Bu)``
     engine : the FFT engine; a GPU engine's spectra count in ``device``, not ``host``
     in_itemsize : bytes per input sample (the tile is read in the input's type)
-    weighted : a weight is given (one more tile, and a product per channel)
+    weighted : a weight is given (one more tile, its product with the channels, and its
+        own transform: a uniform weight's filtered value needs none)
     return_weight : the filtered weight is kept (returned, or part of a LightField result)
     output_in_memory, weight_in_memory : the output (the kept weight) is an in-RAM array
         (counted), not a memmap (one slab of its pages counted)
     input_mapped : the input is a memmap (one view slab of its pages is resident at a time)
     view : one output view is kept (output (Nv, Nu, C), the inverse pruned to that view)
+    batch : channels per transform, 1 or C (:func:`hybrid_batch`)
 
     Returns
     -------
     dict
         ``host`` and ``device`` peak bytes (``device`` is 0 for host engines), ``fft_shape``,
-        ``block`` (as used) and ``phases`` (host bytes live in each phase).
+        ``block`` (as used), ``batch`` and ``phases`` (host bytes live in each phase).
 
     Notes
     -----
-    With ``r`` and ``c = 2 r`` the real and complex item sizes, ``T = Nt Ns Lv Lu`` tile
-    samples (``L = B + K - 1``, clipped to the image), ``Bsz = Nt' Ns' Bv Bu`` kept block
-    samples (``Nt' Ns'`` the kept views: all, or 1), ``X = Ft Fs Fv (Fu/2+1)`` spectrum
-    samples, ``A3 = Nt Fs Fv (Fu/2+1)`` (the forward transform's intermediate before the last
-    axis) and ``R = Nt' Ns' Bv Fu`` (the inverse's real output), the phases hold:
+    With ``r`` and ``c = 2 r`` the real and complex item sizes, ``b`` the channels per
+    transform, ``T = Nt Ns Lv Lu`` tile samples (``L = B + K - 1``, clipped to the image),
+    ``Bsz = Nt' Ns' Bv Bu`` kept block samples (``Nt' Ns'`` the kept views: all, or 1),
+    ``X = Ft Fs Fv (Fu/2+1)`` spectrum samples and ``R = Nt' Ns' Bv Fu`` (the inverse's real
+    output), the phases hold:
 
     - design: ``44 Kt Ks Kv Ku`` (passband and its float64 inverse DFT), then the kernel
-      spectrum's transform;
-    - base, from then on: the kernel spectrum ``c X``, the interior blocks' shared filtered
-      weight ``r Bsz`` (if there are interior blocks), and the outputs if in RAM (``r P C``,
-      ``r P``, ``P`` the kept samples) as far as written: their pages become resident block
-      by block, so all but one block's while the last block is computed;
-    - colour channels: base + the tile ``T C in`` (+ ``T C r`` converted; weighted: + the
-      weight tile ``r T`` and the product ``r T``) + the block sums ``r Bsz C`` + the
-      transform's peak, the larger of the forward's last step ``c (A3 + X)`` and the
-      inverse's ``c X + r R``;
-    - weight channel: base + the block sums + the weight or ones ``r T`` + the transform's peak;
-    - normalisation: base + ``r Bsz (2 C + 4) + 2 Bsz``;
+      spectrum's transform and the uniform weight's table (:func:`box_weight_bytes`);
+    - base, from then on: the kernel spectrum ``c X``, the weight table, and the outputs if
+      in RAM (``r P C``, ``r P``, ``P`` the kept samples) as far as written: their pages
+      become resident block by block, so all but one block's while the last block is
+      computed;
+    - channels: base + the tile ``T C in`` (+ ``T C r`` converted; weighted: + the weight tile
+      ``r T`` and the product, ``r T b``) + the block sums (``r Bsz C``; batched: the inverse's
+      output ``r R C``) + ``b`` times the passes' peak (:func:`_chain`);
+    - weight channel (weighted only): base + the sums + the weight tile + a transform's peak;
+    - normalisation: base + the sums + the weight ``r Bsz`` + the result ``r Bsz C`` + its
+      clipped weight ``r Bsz`` + two masks ``2 Bsz``;
     - the last write: base with all outputs + the block's result ``r Bsz (C + 1)``;
 
     plus, for memmaps, one view slab of mapped pages (``Ns L`` rows of the input, or ``Ns Bv``
@@ -380,47 +419,62 @@ def hybrid_footprint(
     cb = 2 * rb
     nt, ns, nv, nu, nc = _shape5(shape)
     kt, ks, kv, ku = support
+    b = nc if batch >= nc else 1
     (bv, bu), F = _block_sizes(shape, support, block, eng)
     ft, fs, fv, fu = F
     fh = fu // 2 + 1
     lv, lu = _axis_blocks(nv, bv, kv)[3], _axis_blocks(nu, bu, ku)[3]
     kept_t, kept_s = (1, 1) if view else (nt, ns)
     T, Bsz = nt * ns * lv * lu, kept_t * kept_s * bv * bu
-    X, A3, R = ft * fs * fv * fh, nt * fs * fv * fh, kept_t * kept_s * bv * fu
+    X, R = ft * fs * fv * fh, kept_t * kept_s * bv * fu
     P = kept_t * kept_s * nv * nu
     kp = kt * ks * kv * ku
     host_fft = 1 if eng.on_host else 0
     keep_w = return_weight and normalize
+    box_peak, box_kept = box_weight_bytes(shape, support, rb) if normalize else (0, 0)
 
-    spectra = max(cb * (A3 + X), cb * X + rb * R)
-    kernel_fwd = cb * (kt * fs * fv * fh + X)
-    interior = _axis_blocks(nv, bv, kv)[2] * _axis_blocks(nu, bu, ku)[2]
-    base = host_fft * cb * X + (rb * Bsz if normalize and not weighted and interior else 0)
+    fwd, inv = _chain((nt, ns, lv, lu), F, (kept_t, kept_s, bv, bu), cb, rb)
+    spectra = b * max(fwd, inv)
+    kernel_fwd = _chain((kt, ks, kv, ku), F, F, cb, rb)[0]
+    base = host_fft * cb * X + box_kept
     # the outputs' pages become resident as blocks are written: all but the last block's
     # while it is computed, all of them once it is written
     outs = (rb * P * nc if output_in_memory else 0) + (rb * P if keep_w and weight_in_memory else 0)
     written = outs - outs * Bsz // P
     # read tile (converted when not already in the compute type), the weight tile
     tile = T * nc * in_itemsize + (T * nc * rb if in_itemsize != rb else 0) + (T * rb if weighted else 0)
-    sums = rb * Bsz * nc
+    sums = rb * (R if b > 1 else Bsz) * nc
     on_host = host_fft * spectra
     phases = {
-        "design": max(DESIGN_BYTES * kp, rb * kp + host_fft * kernel_fwd),
-        "channels": base + written + tile + sums + (T * rb if weighted else 0) + on_host,
-        "normalise": base + written + rb * Bsz * (2 * nc + 4) + 2 * Bsz,
+        "design": max(DESIGN_BYTES * kp, rb * kp + host_fft * kernel_fwd + box_peak),
+        "channels": base + written + tile + (sums if b == 1 else 0) + (T * rb * b if weighted else 0) + on_host,
+        "normalise": base + written + sums + rb * Bsz * (nc + 2) + 2 * Bsz,
         "write": base + outs + rb * Bsz * (nc + 1),
     }
-    if normalize:  # the colour tile is freed; the weight (or ones) is transformed
-        phases["weight"] = base + written + sums + T * rb + on_host
+    if normalize and weighted:  # the colour tile is freed; the weight is transformed
+        phases["weight"] = base + written + sums + T * rb + host_fft * max(fwd, inv)
     # a memmap's pages are dropped after each view slab: one slab is resident at a time
     # (a row of the slab touches its bytes and a page more, or the whole image row)
     slabs = [ns * lv * min(nu * nc * in_itemsize, lu * nc * in_itemsize + PAGE) if input_mapped else 0,
              kept_s * bv * min(nu * nc * rb, bu * nc * rb + PAGE) if not output_in_memory else 0,
              kept_s * bv * min(nu * rb, bu * rb + PAGE) if keep_w and not weight_in_memory else 0]
     host = max(phases.values()) + max(slabs) + SMALL_BYTES + host_fft * _heap_slack(
-        [cb * nt * ns * lv * fh, cb * nt * ns * fv * fh, cb * kept_t * kept_s * fv * fh, rb * R, rb * T])
-    device = 0 if eng.on_host else cb * X + rb * T + max(spectra, kernel_fwd)
-    return {"host": int(host), "device": int(device), "fft_shape": F, "block": (bv, bu), "phases": phases}
+        [cb * b * nt * ns * lv * fh, cb * b * nt * ns * fv * fh, cb * b * kept_t * kept_s * fv * fh, rb * b * R,
+         rb * T])
+    device = 0 if eng.on_host else cb * X + rb * T * b + max(spectra, kernel_fwd)
+    return {"host": int(host), "device": int(device), "fft_shape": F, "block": (bv, bu), "batch": b, "phases": phases}
+
+
+def hybrid_batch(shape: Sequence[int], support: Sequence[int], block: Sequence[int], limit: int,
+                 engine: Engine | str | None = None, *, device_limit: int | None = None, **kw) -> int:
+    """Channels per transform for the hybrid at ``block``: all of them (one batched transform
+    per block) when that fits ``limit``, else one at a time. The batch costs no more
+    operations, only memory, so it never takes a smaller block (:func:`best_block` sizes the
+    block for one channel)."""
+    nc = _shape5(shape)[4]
+    fp = hybrid_footprint(shape, support, block, engine, batch=nc, **kw)
+    fits = fp["host"] <= limit and (device_limit is None or fp["device"] <= device_limit)
+    return nc if fits else 1
 
 
 def _heap_slack(sizes: Sequence[int]) -> int:
@@ -449,7 +503,7 @@ def hybrid_seconds(shape: Sequence[int], support: Sequence[int], block: Sequence
     tiles = nt * ns * lsum_v * lsum_u  # tile samples over all blocks
     kept = nv * nu * (1 if view else nt * ns)
     moved = tiles * (nc * (in_itemsize + HYBRID_PASSES * rb) + (2 * rb if weighted else 0)) + kept * (nc + 1) * rb * 6
-    flops = hybrid_flops(shape, support, block, eng, normalize=normalize, view=view)
+    flops = hybrid_flops(shape, support, block, eng, normalize=normalize, view=view, weighted=weighted)
     return design_seconds(support, rates, kernel=True) + flops / rates.fft + moved / rates.stream
 
 
@@ -491,7 +545,7 @@ def best_block(
             if fp["host"] > limit or (device_limit is not None and fp["device"] > device_limit):
                 continue
             cost = hybrid_flops(shape, support, (bv, bu), eng, normalize=kw.get("normalize", True),
-                                view=kw.get("view", False))
+                                view=kw.get("view", False), weighted=kw.get("weighted", False))
             if cost < best_cost:
                 best, best_cost = (bv, bu), cost
     return best
@@ -526,23 +580,25 @@ def frequency_footprint(
     weighted: bool = False,
     normalize: bool = True,
     input_bytes: int = 0,
+    return_weight: bool = True,
 ) -> dict[str, Any]:
     """Peak memory of ``reference.filter_fft(lf, builder(K), linear=True)`` (bytes).
 
-    The light field is zero-padded to ``S = overlap.linear_size(N, K)`` per axis. With ``r``
-    and ``c = 2 r`` the item sizes, ``S' = S_t S_s S_v (S_u/2+1)`` spectrum samples, ``N``
-    samples per channel, ``C`` channels and ``K`` kernel samples, the phases hold:
+    The light field is zero-padded to ``S = overlap.linear_size(N, K)`` per axis, all ``C``
+    channels in one batched transform pair (:func:`_chain`). With ``r`` and ``c = 2 r`` the
+    item sizes, ``N`` samples per channel, ``R = N3 Su`` the inverse's output per channel
+    and ``K`` kernel samples, the phases hold:
 
-    - design: ``44 K`` (the passband and its float64 inverse DFT, see ``DESIGN_BYTES``);
-    - base, from then on: the passband and kernel ``(4 + r) K``, the kernel spectrum
-      ``c S'``, the channel sums ``r N C``;
-    - per channel, inside ``irfftn``: base + the spectrum ``c S'`` + pocketfft's multi-axis
-      C2R temporary ``c S'`` + the real output ``r S`` (the forward's padded copy and
-      spectrum are less); weighted: + the product ``w lf``, ``r N``;
-    - the weight channel: the same, with its source (``r N`` ones, unless weighted);
-    - normalisation: base + the filtered weight's whole padded transform ``r S`` (the
-      cropped view keeps it alive) + the ones, the divisor, the result ``r N C`` and the
-      returned weight (twice, through ``astype``), ``r N`` each, and two boolean masks ``2 N``.
+    - design: ``H`` at ``K`` (``H_BYTES K``), then its impulse response: the float64 half
+      spectrum, its complex copy, the inverse and its shifted copy (``IMPULSE_BYTES K``);
+    - kernel spectrum: ``H``, the kernel ``r K`` and the kernel's pruned forward pass;
+    - base, from then on: ``H``, the kernel and its spectrum ``c S'``;
+    - channels: base (+ the weighted input ``r N C``) + the passes' peak, ``C`` times;
+    - weight: uniform: the inverse's output ``r R C`` + the table of
+      :func:`box_weight_bytes` + the spread weight, twice ``r N`` (the last two spreads);
+      weighted: its own transform pair;
+    - normalisation: base + ``r R C`` + the weight ``r N`` + the result ``r N C`` + a mask
+      ``2 N`` + the clipped weight ``r N``.
 
     ``input_bytes`` (a memory-mapped input, read whole: its pages stay resident) is added.
     The output (and weight) are in RAM whatever ``out`` is: a memmap target gets a copy.
@@ -550,92 +606,93 @@ def frequency_footprint(
     rb = 8 if _double(precision) else 4
     cb = 2 * rb
     nt, ns, nv, nu, nc = _shape5(shape)
-    S = overlap.linear_size((nt, ns, nv, nu), support)
-    s_real = math.prod(S)
-    s_half = math.prod(S[:3]) * (S[3] // 2 + 1)
-    n4 = nt * ns * nv * nu
-    kp = math.prod(support)
-    base = (4 + rb) * kp + cb * s_half + rb * n4 * nc
-    spectra = 2 * cb * s_half + rb * s_real
+    n4 = (nt, ns, nv, nu)
+    S = overlap.linear_size(n4, support)
+    N, kp = math.prod(n4), math.prod(support)
+    X = math.prod(S[:3]) * (S[3] // 2 + 1)
+    R = nt * ns * nv * S[3]
+    fwd, inv = _chain(n4, S, n4, cb, rb)
+    base = (4 + rb) * kp + cb * X
     phases = {
-        "design": DESIGN_BYTES * kp,
-        "kernel spectrum": (4 + 2 * rb) * kp + rb * s_real + cb * s_half,
-        "channels": base + spectra + (rb * n4 if weighted else 0),
+        "design": H_BYTES * kp + IMPULSE_BYTES * kp,
+        "kernel spectrum": (4 + rb) * kp + _chain(support, S, S, cb, rb)[0],
+        "channels": base + (rb * N * nc if weighted else 0) + nc * max(fwd, inv),
     }
     if normalize:
-        ones = 0 if weighted else rb * n4
-        phases["weight"] = base + spectra + ones
-        phases["normalise"] = base + rb * s_real + ones + rb * n4 * (nc + 3) + 2 * n4
+        box_peak, box_kept = box_weight_bytes(shape, support, rb)
+        phases["weight"] = base + rb * R * nc + (max(fwd, inv) + rb * N if weighted else box_peak + 2 * rb * N)
+        phases["normalise"] = base + rb * R * nc + rb * N * (nc + 2) + 2 * N
     host = max(phases.values()) + input_bytes
     return {"host": int(host), "device": 0, "fft_shape": S, "phases": phases}
 
 
-def _fft_method_seconds(S, n4: int, nc: int, rates: Rates, *, normalize: bool, kernel: bool, rb: int,
-                        passes: float) -> float:
-    """A whole-light-field FFT method: per channel (and the weight) a transform pair of size
-    ``S`` and a product, the kernel's own transform if any, and ``passes`` elementwise passes
-    over the samples of every channel."""
-    one = _transform_flops(S)
-    flops = (nc + normalize) * (one + 6.0 * math.prod(S[:3]) * (S[3] // 2 + 1)) + (one / 2 if kernel else 0)
-    return flops / rates.host_fft + passes * rb * n4 * (nc + normalize) / rates.stream
-
-
 def frequency_seconds(shape: Sequence[int], support: Sequence[int], rates: Rates, *, normalize: bool = True,
-                      precision: str = "single") -> float:
-    """Time of the frequency method: its transforms at ``rates.host_fft`` and its
+                      weighted: bool = False, precision: str = "single") -> float:
+    """Time of the frequency method: the kernel's design, the pruned transforms of one block
+    of the whole light field (:func:`hybrid_flops`) at ``rates.host_fft``, and its
     elementwise passes (``FREQUENCY_PASSES`` per sample and channel) at ``rates.stream``."""
     nt, ns, nv, nu, nc = _shape5(shape)
-    S = overlap.linear_size((nt, ns, nv, nu), support)
-    return design_seconds(support, rates, kernel=True) + _fft_method_seconds(
-        S, nt * ns * nv * nu, nc, rates, normalize=normalize, kernel=True, rb=8 if _double(precision) else 4,
-        passes=FREQUENCY_PASSES)
+    rb = 8 if _double(precision) else 4
+    flops = hybrid_flops(shape, support, (nv, nu), "scipy", normalize=normalize, weighted=weighted)
+    moved = FREQUENCY_PASSES * rb * nt * ns * nv * nu * (nc + (1 if weighted else 0))
+    return design_seconds(support, rates, kernel=True) + flops / rates.host_fft + moved / rates.stream
 
 
 def circular_footprint(shape: Sequence[int], *, precision: str = "single", weighted: bool = False,
-                       normalize: bool = True, input_bytes: int = 0) -> dict[str, Any]:
-    """Peak memory of ``reference.filter_fft(lf, builder(N))`` (circular; bytes).
+                       normalize: bool = True, input_bytes: int = 0, return_weight: bool = True,
+                       half: bool = True) -> dict[str, Any]:
+    """Peak memory of the circular method (bytes): ``reference.filter_half(lf, hh)`` with the
+    half spectrum ``hh`` designed directly (``half``; else ``filter_fft(lf, H)``, ``H`` whole).
 
     With ``N`` samples per channel, ``C`` channels, ``r`` the real item size and
-    ``N' = Nt Ns Nv (Nu/2+1)`` half-spectrum samples:
+    ``N' = Nt Ns Nv (Nu/2+1)`` half-spectrum samples, all channels in one batched transform
+    pair (no padding: every pass in place, the inverse's real output beside the spectrum):
 
-    - design: ``H_BYTES N`` (H at the light field's size, float32, and the builders' slabs);
-    - base, from then on: H ``4 N``, its half spectrum ``r N'``, the channel sums ``r N C``;
-    - per channel: base + the spectrum ``2 r N'`` + pocketfft's C2R temporary ``2 r N'`` +
-      the inverse ``r N`` (weighted: + the product ``w lf``, ``r N``);
-    - the weight channel: the same, with its source (``r N`` ones, unless weighted);
-    - normalisation: base + the filtered weight, the ones, the divisor, the result ``r N C``,
-      the returned weight (twice, through ``astype``), ``r N`` each, and a mask ``N`` (with a
-      weight: the same peak, measured with tracemalloc).
+    - design: the half spectrum built, ``H_BYTES N'`` (whole ``H``: ``H_BYTES N``, then the
+      symmetric part's half from ``H``: ``4 N + 3 r N'``);
+    - base, from then on: the half spectrum ``r N'`` (and ``4 N`` for a whole ``H``);
+    - channels: base (+ the weighted input ``r N C``) + ``C`` times the spectrum ``2 r N'``
+      and the output ``r N``;
+    - weight (weighted only): the same for one channel, beside the output;
+    - normalisation, in place on the output ``r N C``: base + a weight's filtered value, its
+      clipped copy ``r N`` each and two masks ``N`` (a uniform weight's is one number, spread
+      out to ``r N`` only to be returned).
 
     ``input_bytes`` (a memory-mapped input, read whole) is added.
     """
     rb = 8 if _double(precision) else 4
     nt, ns, nv, nu, nc = _shape5(shape)
-    n4 = nt * ns * nv * nu
-    half = nt * ns * nv * (nu // 2 + 1)
-    base = 4 * n4 + rb * half + rb * n4 * nc
-    spectra = 4 * rb * half + rb * n4
-    ones = rb * n4  # the ones, or (weighted) the same peak through the product's temporaries
+    N = nt * ns * nv * nu
+    half_n = nt * ns * nv * (nu // 2 + 1)
+    fwd, inv = _chain((nt, ns, nv, nu), (nt, ns, nv, nu), (nt, ns, nv, nu), 2 * rb, rb)
+    base = rb * half_n + (0 if half else 4 * N)
     phases = {
-        "design": H_BYTES * n4,
-        "half spectrum": 4 * n4 + rb * n4 + 2 * rb * half,
-        "channels": base + spectra + (rb * n4 if weighted else 0),
+        "design": H_BYTES * half_n if half else max(H_BYTES * N, 4 * N + 3 * rb * half_n),
+        "channels": base + (rb * N * nc if weighted else 0) + nc * max(fwd, inv),
     }
     if normalize:
-        phases["weight"] = base + spectra + ones
-        phases["normalise"] = base + ones + rb * n4 * (nc + 4) + n4
+        if weighted:
+            phases["weight"] = base + rb * N * nc + max(fwd, inv)
+        # in place on the output; a weight's filtered value, its masks and its clipped copy, or
+        # a uniform weight's one number spread out to be returned
+        phases["normalise"] = base + rb * N * nc + (2 * rb * N + 2 * N if weighted else rb * N if return_weight else 0)
     host = max(phases.values()) + input_bytes
     return {"host": int(host), "device": 0, "fft_shape": (nt, ns, nv, nu), "phases": phases}
 
 
-def circular_seconds(shape: Sequence[int], rates: Rates, *, normalize: bool = True,
+def circular_seconds(shape: Sequence[int], rates: Rates, *, normalize: bool = True, weighted: bool = False,
                      precision: str = "single") -> float:
-    """Time of the circular method: the design of H, a transform pair per channel (and the
-    weight) at ``rates.host_fft``, ``CIRCULAR_PASSES`` elementwise passes at ``rates.stream``."""
+    """Time of the circular method: the half spectrum's design, a transform pair of all
+    channels (and a weight's) at ``rates.host_fft``, ``CIRCULAR_PASSES`` elementwise passes
+    at ``rates.stream``."""
     nt, ns, nv, nu, nc = _shape5(shape)
-    n4 = nt * ns * nv * nu
-    return design_seconds((nt, ns, nv, nu), rates) + _fft_method_seconds((nt, ns, nv, nu), n4, nc, rates, normalize=normalize, kernel=False,
-                                        rb=8 if _double(precision) else 4, passes=CIRCULAR_PASSES)
+    rb = 8 if _double(precision) else 4
+    n4 = (nt, ns, nv, nu)
+    chans = nc + (1 if normalize and weighted else 0)
+    half = nt * ns * nv * (nu // 2 + 1)
+    flops = chans * (_transform_flops(n4) + 6.0 * half)
+    moved = CIRCULAR_PASSES * rb * math.prod(n4) * chans
+    return design_seconds(n4[:3] + (nu // 2 + 1,), rates) + flops / rates.host_fft + moved / rates.stream
 
 
 # --------------------------------------------------------------------------------------
@@ -761,7 +818,7 @@ class Plan:
     """What :func:`plan` found: every method's estimate and the recommended one."""
 
     shape: tuple[int, ...]
-    support: tuple[int, ...]
+    support: tuple[int, ...] | None
     output: str
     memory_limit: int
     estimates: list[Estimate]
@@ -850,8 +907,9 @@ def plan(
     ----------
     shape : (Nt, Ns, Nv, Nu[, C])
         The light field's shape.
-    support : (Kt, Ks, Kv, Ku)
-        Kernel support of the linear methods (:func:`gpulf.fir.kernel_support`).
+    support : (Kt, Ks, Kv, Ku) or None
+        Kernel support of the linear methods (:func:`gpulf.fir.kernel_support`); None
+        estimates the circular method only (it has none).
     output : {"slice", "full"}
         One output view or the whole light field.
     memory_limit : int or str, optional
@@ -880,11 +938,10 @@ def plan(
     if len(shape) not in (4, 5):
         raise ParameterError(f"shape must have 4 (t, s, v, u) or 5 (t, s, v, u, c) entries, got {len(shape)}: {shape}")
     shape = _shape5(_checks.shape("shape", shape, len(shape)))
-    K = _checks.shape("support", support, 4)
+    K = None if support is None else _checks.shape("support", support, 4)
     output = _checks.choice("output", output, OUTPUTS)
     limit = limit_bytes(memory_limit)
     eng = get_engine(engine)
-    ntaps = tap_count(taps, K)
     nt, ns, nv, nu, nc = shape
     view = output == "slice"
     in_bytes = nt * ns * nv * nu * nc * in_itemsize if input_mapped else 0
@@ -894,47 +951,54 @@ def plan(
     hkw = dict(weighted=weighted, return_weight=return_weight, output_in_memory=output_in_memory,
                weight_in_memory=weight_in_memory, in_itemsize=in_itemsize, input_mapped=input_mapped, view=view, **kw)
     tkw = dict(normalize=normalize, weighted=weighted, in_itemsize=in_itemsize, view=view, precision=precision)
+    keep = dict(weighted=weighted, input_bytes=in_bytes, return_weight=return_weight, **kw)
     est = []
+    if K is not None:  # the linear methods
+        ntaps = tap_count(taps, K)
+        if eng.on_host:
+            fq = frequency_footprint(shape, K, **keep)
+            fl = hybrid_flops(shape, K, (nv, nu), "scipy", normalize=normalize, weighted=weighted)
+            est.append(Estimate("frequency", fq["host"], fl, frequency_seconds(shape, K, rates, weighted=weighted, **kw),
+                                fq["host"] <= limit, {"fft_shape": fq["fft_shape"]}))
+        else:  # on a GPU engine the frequency method is the hybrid's single block
+            one = hybrid_footprint(shape, K, (nv, nu), eng, batch=hybrid_batch(shape, K, (nv, nu), limit, eng, **hkw),
+                                   **hkw)
+            fl = hybrid_flops(shape, K, (nv, nu), eng, normalize=normalize, view=view, weighted=weighted)
+            fits = one["host"] <= limit and (dev_limit is None or one["device"] <= dev_limit)
+            est.append(Estimate("frequency", one["host"], fl, hybrid_seconds(shape, K, (nv, nu), rates, eng, **tkw), fits,
+                                {"fft_shape": one["fft_shape"], "engine": eng.name}, one["device"]))
 
-    if eng.on_host:
-        fq = frequency_footprint(shape, K, weighted=weighted, input_bytes=in_bytes, **kw)
-        fl = (nc + normalize + 0.5) * _transform_flops(fq["fft_shape"])
-        est.append(Estimate("frequency", fq["host"], fl, frequency_seconds(shape, K, rates, **kw),
-                            fq["host"] <= limit, {"fft_shape": fq["fft_shape"]}))
-    else:  # on a GPU engine the frequency method is the hybrid's single block
-        one = hybrid_footprint(shape, K, (nv, nu), eng, **hkw)
-        fl = hybrid_flops(shape, K, (nv, nu), eng, normalize=normalize, view=view)
-        fits = one["host"] <= limit and (dev_limit is None or one["device"] <= dev_limit)
-        est.append(Estimate("frequency", one["host"], fl, hybrid_seconds(shape, K, (nv, nu), rates, eng, **tkw), fits,
-                            {"fft_shape": one["fft_shape"], "engine": eng.name}, one["device"]))
+        blk = best_block(shape, K, limit, eng, device_limit=dev_limit, **hkw)
+        fits = blk is not None
+        if blk is None:
+            blk = smallest_block(shape, K, eng)
+        batch = hybrid_batch(shape, K, blk, limit, eng, device_limit=dev_limit, **hkw)
+        hf = hybrid_footprint(shape, K, blk, eng, batch=batch, **hkw)
+        est.append(Estimate("hybrid", hf["host"],
+                            hybrid_flops(shape, K, blk, eng, normalize=normalize, view=view, weighted=weighted),
+                            hybrid_seconds(shape, K, blk, rates, eng, **tkw), fits,
+                            {"block": hf["block"], "batch": batch, "fft_shape": hf["fft_shape"], "engine": eng.name},
+                            hf["device"]))
 
-    blk = best_block(shape, K, limit, eng, device_limit=dev_limit, **hkw)
-    fits = blk is not None
-    if blk is None:
-        blk = smallest_block(shape, K, eng)
-    hf = hybrid_footprint(shape, K, blk, eng, **hkw)
-    est.append(Estimate("hybrid", hf["host"], hybrid_flops(shape, K, blk, eng, normalize=normalize, view=view),
-                        hybrid_seconds(shape, K, blk, rates, eng, **tkw), fits,
-                        {"block": hf["block"], "fft_shape": hf["fft_shape"], "engine": eng.name}, hf["device"]))
+        sp = spatial_footprint(shape, K, ntaps, output=output, views_per_chunk=views_per_chunk, input_bytes=in_bytes,
+                               weighted=weighted, return_weight=return_weight, **kw)
+        views = 1 if view else nt * ns
+        est.append(Estimate("spatial", sp["host"], 2.0 * ntaps * views * nv * nu * (nc + 1),
+                            spatial_seconds(shape, K, ntaps, rates, output=output, weighted=weighted,
+                                            in_itemsize=in_itemsize),
+                            sp["host"] <= limit, {"taps": ntaps, "output": output, "views_per_chunk": sp["views_per_chunk"]}))
+        # the spatial kernels always normalise and compute in float32
+        unsupported = ("normalize", "always") if not normalize else ("precision", "single") if _double(precision) else None
+        if unsupported:
+            est[-1].fits = False
+            est[-1].params[unsupported[0]] = unsupported[1]
 
-    sp = spatial_footprint(shape, K, ntaps, output=output, views_per_chunk=views_per_chunk, input_bytes=in_bytes,
-                           weighted=weighted, return_weight=return_weight, **kw)
-    views = 1 if view else nt * ns
-    est.append(Estimate("spatial", sp["host"], 2.0 * ntaps * views * nv * nu * (nc + 1),
-                        spatial_seconds(shape, K, ntaps, rates, output=output, weighted=weighted,
-                                        in_itemsize=in_itemsize),
-                        sp["host"] <= limit, {"taps": ntaps, "output": output, "views_per_chunk": sp["views_per_chunk"]}))
-    # the spatial kernels always normalise and compute in float32
-    unsupported = ("normalize", "always") if not normalize else ("precision", "single") if _double(precision) else None
-    if unsupported:
-        est[-1].fits = False
-        est[-1].params[unsupported[0]] = unsupported[1]
-
-    cf = circular_footprint(shape, weighted=weighted, input_bytes=in_bytes, **kw)
-    est.append(Estimate("circular", cf["host"], (nc + normalize) * _transform_flops(shape[:4]),
-                        circular_seconds(shape, rates, **kw), cf["host"] <= limit, {"fft_shape": shape[:4]},
+    cf = circular_footprint(shape, **keep)
+    est.append(Estimate("circular", cf["host"], (nc + (normalize and weighted)) * _transform_flops(shape[:4]),
+                        circular_seconds(shape, rates, weighted=weighted, **kw), cf["host"] <= limit,
+                        {"fft_shape": shape[:4]},
                         candidate=False))
 
     fitting = [e for e in est if e.fits and e.candidate]
     rec = min(fitting, key=lambda e: e.seconds).method if fitting else None
-    return Plan(shape, tuple(K), output, limit, est, rec, eng.name, output_in_memory)
+    return Plan(shape, None if K is None else tuple(K), output, limit, est, rec, eng.name, output_in_memory)

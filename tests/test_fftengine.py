@@ -75,6 +75,29 @@ def test_round_trip_product_is_circular_convolution(name):
 
 
 @pytest.mark.parametrize("name", HOST)
+@pytest.mark.parametrize("real", [True, False])
+def test_filter_batches_channels_and_equals_numpy(name, real):
+    """Engine.filter: forward, product, cropped inverse; a fifth axis is a batch of channels,
+    each filtered alike (a real spectrum through the real-product view of the spectrum)."""
+    eng = fftengine.get_engine(name)
+    rng = np.random.default_rng(5)
+    a = rng.random((3, 4, 10, 12, 3), dtype=np.float32)
+    F = (4, 6, 12, 16)
+    crop = (slice(1, 4), slice(0, 4), slice(2, 9), slice(3, 14))
+    shape = (*F[:3], F[3] // 2 + 1)
+    spec = rng.random(shape).astype(np.float32)
+    if not real:
+        spec = (spec + 1j * rng.random(shape)).astype(np.complex64)
+    got = eng.download(eng.filter(a, spec, F, crop))
+    for c in range(3):
+        want = np.fft.irfftn(np.fft.rfftn(a[..., c].astype(np.float64), F, axes=(0, 1, 2, 3)) * spec, F,
+                             axes=(0, 1, 2, 3))[crop]
+        np.testing.assert_allclose(got[..., c], want, atol=2e-5)
+    one = eng.download(eng.filter(np.ascontiguousarray(a[..., 1]), spec, F, crop))
+    np.testing.assert_allclose(one, got[..., 1], atol=1e-6)
+
+
+@pytest.mark.parametrize("name", HOST)
 def test_fast_len(name):
     eng = fftengine.get_engine(name)
     for n in (1, 7, 13, 97, 1000, 1031):
@@ -132,4 +155,9 @@ def test_gpu_engine_matches_scipy(name):
     want = ref.irfftn(ref.rfftn(a, F), F, crop)
     got = eng.download(eng.irfftn(eng.rfftn(eng.upload(a), F), F, crop))
     np.testing.assert_allclose(got, want, atol=1e-5)
+    # the shared product, channels batched
+    a5 = rng.random((3, 4, 10, 12, 2), dtype=np.float32)
+    spec = rng.random((*F[:3], F[3] // 2 + 1)).astype(np.float32)
+    want = ref.download(ref.filter(a5, spec, F, crop))
+    np.testing.assert_allclose(eng.download(eng.filter(a5, eng.upload(spec), F, crop)), want, atol=1e-5)
     eng.release()

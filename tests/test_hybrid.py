@@ -163,6 +163,21 @@ def test_one_view_equals_that_view_of_the_whole(block, view):
     assert hybrid.filter(lf[..., 0], HYPERFAN, block, support=K, view=view).shape == (40, 33)
 
 
+@pytest.mark.parametrize("weighted", [False, True])
+def test_batched_and_channel_by_channel_blocks_agree(weighted):
+    """The hybrid batches the channels in one transform when that fits, one at a time when
+    not: the same result either way, the reference's."""
+    lf, w = lf_and_weight((4, 3, 30, 27, 3), seed=12, nans=2)
+    w = w if weighted else None
+    want, wwant = oracle(lf, w)
+    one = planner.hybrid_footprint(lf.shape, K, (10, 9), weighted=w is not None, return_weight=True)["host"]
+    for limit, batch in (("1GiB", 3), (one, 1)):
+        got, wgot, info = hybrid.filter(lf, HYPERFAN, (10, 9), limit, support=K, weight=w, return_weight=True,
+                                        return_info=True)
+        assert info["batch"] == batch
+        assert np.abs(got - want).max() <= 1e-5 and np.abs(wgot - wwant).max() <= 1e-5
+
+
 def test_one_view_costs_fewer_flops():
     shape, sup = (9, 9, 128, 128, 3), (17, 17, 31, 31)
     assert planner.hybrid_flops(shape, sup, (64, 64), view=True) < 0.8 * planner.hybrid_flops(shape, sup, (64, 64))

@@ -16,7 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gpulf import design, hybrid, planner
+from gpulf import design, hybrid, planner, reference
 from gpulf.errors import ParameterError, ParameterTypeError, ResourceError
 from gpulf.reference import filter_fft
 
@@ -83,16 +83,24 @@ def traced_peak(fn) -> int:
 
 @pytest.mark.parametrize("block", [(48, 40), (20, 13), (7, 40)])
 @pytest.mark.parametrize("weighted", [False, True])
-def test_hybrid_estimate_bounds_traced_peak(block, weighted):
+@pytest.mark.parametrize("limit", ["1GiB", None])
+def test_hybrid_estimate_bounds_traced_peak(block, weighted, limit):
     """tracemalloc sees every NumPy array (the hybrid makes no untracked temporaries). It
     counts an array when allocated, the estimate its pages when written (as the resident set
-    does): so the output is the caller's here, and the phases are compared."""
+    does): so the output is the caller's here, and the phases are compared. A tight limit
+    makes the hybrid transform one channel at a time, a loose one all three together."""
     shape = (5, 5, 48, 40, 3)
     lf = np.random.default_rng(0).random(shape, dtype=np.float32)
     w = np.full(shape[:4], 0.5, np.float32) if weighted else None
     out = np.zeros(shape, np.float32)
-    peak = traced_peak(lambda: hybrid.filter(lf, HYPERFAN, block, support=K, weight=w, out=out))
-    est = max(planner.hybrid_footprint(shape, K, block, weighted=weighted, output_in_memory=False)["phases"].values())
+    one = planner.hybrid_footprint(shape, K, block, weighted=weighted)["host"]  # the caller's out counts
+    mem = limit or one  # just enough for one channel at a time
+    res = {}
+    peak = traced_peak(lambda: res.update(info=hybrid.filter(lf, HYPERFAN, block, mem, support=K, weight=w, out=out,
+                                                             return_info=True)[1]))
+    assert res["info"]["batch"] == (3 if limit else 1)
+    est = max(planner.hybrid_footprint(shape, K, block, weighted=weighted, output_in_memory=False,
+                                       batch=res["info"]["batch"])["phases"].values())
     assert peak <= est + planner.SMALL_BYTES
     assert est <= 1.15 * peak + planner.SMALL_BYTES
 
@@ -106,20 +114,16 @@ def test_hybrid_estimate_counts_the_outputs_pages_as_written():
     assert four["channels"] >= 0.75 * out  # the last of four blocks: three are written
 
 
-def test_frequency_estimate_bounds_traced_peak():
-    """Traced peak plus pocketfft's untraced multi-axis C2R temporary (one spectrum)."""
+@pytest.mark.parametrize("weighted", [False, True])
+def test_frequency_estimate_bounds_traced_peak(weighted):
+    """The engine transforms axis by axis with NumPy arrays: tracemalloc sees them all."""
     shape = (5, 5, 48, 40, 3)
     lf = np.random.default_rng(1).random(shape, dtype=np.float32)
-    H = HYPERFAN(K)
-    fp = planner.frequency_footprint(shape, K)
-    S = fp["fft_shape"]
-    temp = 8 * math.prod(S[:3]) * (S[3] // 2 + 1)
-    peak = traced_peak(lambda: filter_fft(lf, H, linear=True)) + 4 * math.prod(K)  # + the H held
-    ph = fp["phases"]
-    # what tracemalloc can see of each phase: the transforms less pocketfft's temporary
-    traced = max(ph["channels"] - temp, ph["weight"] - temp, ph["normalise"], ph["kernel spectrum"], ph["design"])
-    assert peak <= traced + 0.02 * peak
-    assert traced <= 1.1 * peak
+    w = np.full(shape[:4], 0.5, np.float32) if weighted else None
+    peak = traced_peak(lambda: filter_fft(lf, HYPERFAN(K), w, linear=True))
+    est = planner.frequency_footprint(shape, K, weighted=weighted, return_weight=False)["host"]
+    assert peak <= 1.02 * est
+    assert est <= 1.1 * peak
 
 
 @pytest.mark.parametrize("shape", [(5, 5, 48, 40, 3), (7, 5, 33, 40, 1)])
@@ -129,19 +133,25 @@ def test_circular_estimate_bounds_traced_peak(shape, weighted):
     lf = np.random.default_rng(4).random(shape, dtype=np.float32)
     w = np.full(shape[:4], 0.5, np.float32) if weighted else None
     peak = traced_peak(lambda: filter_fft(lf, HYPERFAN(shape[:4]), w))
-    est = planner.circular_footprint(shape, weighted=weighted)["host"]
+    est = planner.circular_footprint(shape, weighted=weighted, half=False, return_weight=False)["host"]
     assert 0.95 * peak <= est <= 1.1 * peak
+    # the half spectrum designed as such (the planner's case: gpulf.filter with a Passband)
+    pb_peak = traced_peak(lambda: reference.filter_half(lf, design.half_spectrum(HYPERFAN, shape[:4]), None, w))
+    est = planner.circular_footprint(shape, weighted=weighted, return_weight=False)["host"]
+    assert 0.95 * pb_peak <= est <= 1.1 * pb_peak
 
 
 @pytest.mark.parametrize("block", [(48, 40), (20, 13)])
 def test_hybrid_estimate_of_one_view_bounds_traced_peak(block):
     shape = (5, 5, 48, 40, 3)
     lf = np.random.default_rng(5).random(shape, dtype=np.float32)
-    peak = traced_peak(lambda: hybrid.filter(lf, HYPERFAN, block, support=K, view=(2, 3)))
-    est = planner.hybrid_footprint(shape, K, block, view=True)["host"]
+    res = {}
+    peak = traced_peak(lambda: res.update(info=hybrid.filter(lf, HYPERFAN, block, support=K, view=(2, 3),
+                                                             return_info=True)[1]))
+    est = planner.hybrid_footprint(shape, K, block, view=True, batch=res["info"]["batch"])["host"]
     assert peak <= est <= 1.25 * peak + 2 * planner.SMALL_BYTES
-    # far less than the whole output: one view is kept
-    assert est < planner.hybrid_footprint(shape, K, block)["host"]
+    # less than the whole output at the same batch: one view is kept
+    assert est < planner.hybrid_footprint(shape, K, block, batch=res["info"]["batch"])["host"]
 
 
 def test_streamed_outputs_cost_a_slab():

@@ -62,6 +62,82 @@ def test_a_lightfield_brings_its_weight_and_comes_back_as_one():
     np.testing.assert_allclose(img, reference.shift_sum(x, 0.0, w), atol=1e-7)
 
 
+@settings(max_examples=40, deadline=None)
+@given(n=st.tuples(*[st.integers(1, 9)] * 4), k=st.tuples(*[st.integers(1, 11)] * 4), data=st.data())
+def test_box_weight_is_the_filtered_ones(n, k, data):
+    """The filtered weight of a uniform weight, from the kernel's summed-area table, equals
+    the linear convolution of the ones (the FFT oracle, float64) on every output sample and
+    on any block of them."""
+    origin = tuple(data.draw(st.integers(0, kk - 1)) for kk in k)
+    kernel = np.random.default_rng(sum(n) * 13 + sum(k)).standard_normal(k)
+    # unnormalised, the ones' channel is their filtered value: by FFT, the oracle
+    want = reference.convolve_fft(np.ones(n + (1,)), kernel, origin, normalize=False, precision="double")[..., 0]
+    box = reference.BoxWeight(kernel, origin, n, np.float64)
+    got = box()
+    assert got.shape == n
+    np.testing.assert_allclose(got, want, atol=1e-9 * max(1.0, np.abs(kernel).sum()))
+    lo = [data.draw(st.integers(0, m - 1)) for m in n]
+    hi = [data.draw(st.integers(a + 1, m)) for a, m in zip(lo, n)]
+    rng_ = tuple(slice(a, b) for a, b in zip(lo, hi))
+    np.testing.assert_allclose(box(rng_), got[rng_], atol=1e-12)
+
+
+def test_half_spectrum_path_equals_the_whole_H():
+    shape = (5, 4, 9, 8)
+    x = rand_lf(shape + (3,), seed=9)
+    w = RNG.random(shape).astype(np.float32) * 0.5 + 0.5
+    pb = design.passband("hyperfan", slope1=0, slope2=1, bw=0.1)
+    for weight in (None, w):
+        want, wwant = reference.filter_fft(x, pb(shape), weight, return_weight=True)
+        got, wgot = reference.filter_half(x, design.half_spectrum(pb, shape), None, weight, return_weight=True)
+        np.testing.assert_allclose(got, want, atol=1e-6)
+        np.testing.assert_allclose(wgot, wwant, atol=1e-6)
+    # the toolbox's padding: H larger than the light field
+    big = (6, 6, 12, 10)
+    np.testing.assert_allclose(reference.filter_half(x, design.half_spectrum(pb, big), big),
+                               reference.filter_fft(x, pb(big)), atol=1e-6)
+    with pytest.raises(ParameterError, match="half must have shape"):
+        reference.filter_half(x, pb(shape), None)
+
+
+def test_uniform_weight_needs_no_transform_and_equals_the_transformed_ones():
+    """Circular: the filtered ones are H's value at zero frequency; linear: the box sums.
+    Both equal filtering the ones by FFT (the old path, which a weight of ones still takes)."""
+    shape = (5, 4, 9, 8)
+    x = rand_lf(shape + (2,), seed=10)
+    H = design.hyperfan(shape, 0, 1, 0.1)
+    ones = np.ones(shape, np.float32)
+    for kw in ({}, {"linear": True}):
+        a, wa = reference.filter_fft(x, H, return_weight=True, clamp=False, **kw)
+        b, wb = reference.filter_fft(x, H, ones, return_weight=True, clamp=False, **kw)
+        np.testing.assert_allclose(a, b, atol=1e-6)
+        np.testing.assert_allclose(wa, wb, atol=1e-6)
+    _, wc = reference.filter_fft(x, H, return_weight=True, clamp=False)
+    assert np.all(wc == np.float32(H[0, 0, 0, 0]))
+
+
+def test_every_core_by_default_and_workers_or_engine():
+    import os
+
+    x = rand_lf((3, 3, 8, 8, 1), seed=11)
+    H = design.plane((3, 3, 8, 8), 0.5, 0.2)
+    base = reference.filter_fft(x, H)
+    assert reference._engine(None, None).workers == (os.cpu_count() or 1)
+    np.testing.assert_allclose(reference.filter_fft(x, H, workers=1), base, atol=1e-6)
+    np.testing.assert_allclose(reference.filter_fft(x, H, engine="numpy"), base, atol=1e-6)
+    with pytest.raises(ParameterTypeError, match="workers .* or engine, not both"):
+        reference.filter_fft(x, H, workers=1, engine="numpy")
+
+
+def test_impulse_response_is_the_real_part_of_the_inverse():
+    H = np.random.default_rng(12).random((4, 5, 6, 7))  # not symmetric: its symmetric part is used
+    want = np.fft.fftshift(np.fft.ifftn(H).real)
+    np.testing.assert_allclose(reference.impulse_response(H), want, atol=1e-14)
+    h = reference.half_of(H, np.float64)
+    sym = (H + np.roll(np.flip(H), 1, (0, 1, 2, 3))) / 2
+    np.testing.assert_allclose(h, sym[..., :4], atol=1e-15)
+
+
 def test_nonsymmetric_H_filters_by_its_real_part_like_octave():
     shape = (3, 4, 5, 6)
     x = rand_lf(shape + (1,))
