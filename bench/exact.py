@@ -3,7 +3,7 @@
 For each size (default 17x17x128x128x1 and 17x17x300x300x1, the toolbox comparison's sizes;
 the demo scene rendered by ``gpulf.simulate``, float32) and one FFT engine (``--engine``:
 scipy on all cores, or cupy / pyvkfft on a GPU), all in one run, each time the median of
-``--reps`` after a warm-up:
+``--reps``, round-robin over the cases after a warm-up (so a drifting load weighs on all):
 
 - ``pair``: a bare ``rfftn`` + ``irfftn`` of the light field's channels (batched over the
   channel axis): ``scipy.fft`` on every core (``cupyx.scipy.fft`` for cupy), the baseline of
@@ -47,24 +47,29 @@ import gpulf  # noqa: E402
 from gpulf import _stages, design, fftengine, fir, overlap, progress, reference, simulate  # noqa: E402
 
 
-def timed(fn, reps: int):
-    """Median, min, max seconds of ``reps`` calls after a warm-up, the stage totals of the
-    median call, and the last call's result."""
-    fn()
-    runs = []
+def interleaved(fns: dict, reps: int) -> dict:
+    """Time every function ``reps`` times, round-robin after one warm-up call each (a load
+    that drifts during the run then weighs on every case alike): per name the median, min
+    and max seconds, the stage totals of the median call, and the last call's result."""
+    out = {name: fn() for name, fn in fns.items()}
+    runs: dict[str, list] = {name: [] for name in fns}
     for _ in range(reps):
-        with _stages.recording() as log:
-            t0 = time.perf_counter()
-            out = fn()
-            dt = time.perf_counter() - t0
-        stages: dict[str, float] = {}
-        for name, s in log:
-            stages[name] = stages.get(name, 0.0) + s
-        runs.append((dt, stages))
-    runs.sort(key=lambda r: r[0])
-    ts = [r[0] for r in runs]
-    return {"median_s": statistics.median(ts), "min_s": ts[0], "max_s": ts[-1], "reps": reps,
-            "stages": runs[len(runs) // 2][1]}, out
+        for name, fn in fns.items():
+            with _stages.recording() as log:
+                t0 = time.perf_counter()
+                out[name] = fn()
+                dt = time.perf_counter() - t0
+            stages: dict[str, float] = {}
+            for stage_name, sec in log:
+                stages[stage_name] = stages.get(stage_name, 0.0) + sec
+            runs[name].append((dt, stages))
+    res = {}
+    for name, rs in runs.items():
+        rs.sort(key=lambda r: r[0])
+        ts = [r[0] for r in rs]
+        res[name] = ({"median_s": statistics.median(ts), "min_s": ts[0], "max_s": ts[-1], "reps": reps,
+                      "stages": rs[len(rs) // 2][1]}, out[name])
+    return res
 
 
 def bare_pair(eng, x: np.ndarray, size):
@@ -156,20 +161,21 @@ def main(argv=None) -> int:
                 ("linear (H given)", "reference.filter_fft(lf, pb(K), linear=True)",
                  lambda: reference.filter_fft(lf, HK, linear=True, **kw), exact_lin, "pair at S"),
             ]
-            base = {}
-            for name, what, fn, want, vs in cases:
-                t, out = timed(fn, args.reps)
+            timings = interleaved({name: fn for name, _, fn, _, _ in cases}, args.reps)
+            base = {name: timings[name][0]["median_s"] for name, *_ in cases}
+            for name, what, _, want, vs in cases:
+                t, out = timings[name]
                 row = {"shape": sz, "case": name, "what": what, "engine": eng.name, **{k: t[k] for k in
                                                                                       ("median_s", "min_s", "max_s", "reps")}}
-                base[name] = t["median_s"]
                 if vs is not None:
                     row["ratio_to_baseline"] = t["median_s"] / base[vs]
                     row["baseline"] = vs
-                    row["max_abs_diff_vs_float64"] = float(np.abs(out.astype(np.float64) - want).max())
+                    res = out.data if hasattr(out, "data") else out
+                    row["max_abs_diff_vs_float64"] = float(np.abs(res.astype(np.float64) - want).max())
                     if tb is not None and name != "linear (H given)":
                         O = tb.get("output")
                         if O is not None:
-                            row["max_abs_diff_vs_toolbox"] = float(np.abs(out[..., 0].astype(np.float64) - O).max())
+                            row["max_abs_diff_vs_toolbox"] = float(np.abs(res[..., 0].astype(np.float64) - O).max())
                         if name == "design + filter":
                             row["toolbox_s"] = tb["total_median_s"]
                             row["toolbox_over_gpulf"] = tb["total_median_s"] / t["median_s"]

@@ -227,6 +227,18 @@ class ScipyEngine(Engine):
     def fast_len(self, n: int, real: bool = False) -> int:
         return int(self._sfft.next_fast_len(int(n), real=real))
 
+    # Nothing to prune (no padding, nothing cropped, as in the circular filter): pocketfft's own
+    # multi-axis transforms, the inverse in place.
+    def rfftn(self, a, shape):
+        if tuple(a.shape[:4]) != tuple(shape):
+            return super().rfftn(a, shape)
+        return self._sfft.rfftn(a, axes=(0, 1, 2, 3), workers=self.workers)
+
+    def irfftn(self, X, shape, crop):
+        if any((c.start or 0) != 0 or (c.stop is not None and c.stop < n) for c, n in zip(crop, shape)):
+            return super().irfftn(X, shape, crop)
+        return self._sfft.irfftn(X, s=tuple(shape), axes=(0, 1, 2, 3), overwrite_x=True, workers=self.workers)
+
     def _rfft(self, a, n, axis):
         return self._sfft.rfft(a, n=n, axis=axis, workers=self.workers)
 

@@ -149,7 +149,7 @@ def normalise(acc: np.ndarray, wacc, clamp: bool, min_weight: float, *, in_place
     return out, wout
 
 
-def _check_H(H) -> np.ndarray:
+def _check_H(H, finite: bool = True) -> np.ndarray:
     h = np.asarray(H)
     if h.dtype.kind == "c":
         raise ParameterTypeError("H must be a real magnitude response, got a complex array")
@@ -157,7 +157,7 @@ def _check_H(H) -> np.ndarray:
         raise ParameterTypeError(f"H must be a real numeric array, got dtype {h.dtype}")
     if h.ndim != 4:
         raise ParameterError(f"H must have 4 dimensions (t, s, v, u), got shape {h.shape}")
-    if not _finite_range(h):
+    if finite and not _finite_range(h):
         raise ParameterError("H contains non-finite values (or magnitudes above 1e15)")
     return h
 
@@ -326,11 +326,11 @@ def filter_fft(
     out : ndarray (the input's shape, float32 or float64) or LightField
     weight : ndarray (Nt, Ns, Nv, Nu), only if ``return_weight``
     """
+    linear = _checks.boolean("linear", linear)
     with stage("checks"):
         lf, weight, template = unpack(lf, weight)
         x, w, was_4d = prepare(lf, weight)
-        h = _check_H(H)
-    linear = _checks.boolean("linear", linear)
+        h = _check_H(H, finite=linear)  # circular: the symmetric part, which is all that is used, is checked
     opts = _options(normalize, clamp, min_weight, return_weight)
     eng = _engine(engine, workers)
     dtype = _dtype(precision, x)
@@ -347,6 +347,7 @@ def filter_fft(
         )
     with stage("half spectrum"):
         hh = half_of(h, dtype)
+        _check_H(hh)
     return _circular(eng, x, w, hh, h.shape, dtype, opts, was_4d, template)
 
 
