@@ -227,17 +227,13 @@ class ScipyEngine(Engine):
     def fast_len(self, n: int, real: bool = False) -> int:
         return int(self._sfft.next_fast_len(int(n), real=real))
 
-    # Nothing to prune (no padding, nothing cropped, as in the circular filter): pocketfft's own
-    # multi-axis transforms, the inverse in place.
+    # Nothing to prune (no padding, as in the circular filter): pocketfft's own multi-axis
+    # forward transform (measured a little faster here). Its multi-axis inverse is not used:
+    # it holds a second spectrum (even with overwrite_x) and ran slower than the passes in place.
     def rfftn(self, a, shape):
         if tuple(a.shape[:4]) != tuple(shape):
             return super().rfftn(a, shape)
         return self._sfft.rfftn(a, axes=(0, 1, 2, 3), workers=self.workers)
-
-    def irfftn(self, X, shape, crop):
-        if any((c.start or 0) != 0 or (c.stop is not None and c.stop < n) for c, n in zip(crop, shape)):
-            return super().irfftn(X, shape, crop)
-        return self._sfft.irfftn(X, s=tuple(shape), axes=(0, 1, 2, 3), overwrite_x=True, workers=self.workers)
 
     def _rfft(self, a, n, axis):
         return self._sfft.rfft(a, n=n, axis=axis, workers=self.workers)
@@ -445,6 +441,8 @@ class VkfftEngine(Engine):
         with stage("forward"):
             X = self.rfftn(a, shape)
         with stage("product"):
+            if spectrum.dtype.kind == "f":  # pyopencl multiplies arrays of one kind
+                spectrum = spectrum.astype(X.dtype)
             for x in (X,) if X.ndim == 4 else (X[i] for i in range(X.shape[0])):
                 x *= spectrum  # pyopencl arrays do not broadcast: one channel at a time
         with stage("inverse"):

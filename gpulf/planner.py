@@ -99,6 +99,8 @@ CIRCULAR_PASSES = 5.0
 HYBRID_PASSES = 8.0
 #: per input sample and channel (checks, the contiguous float32 copy)
 SPATIAL_PASSES = 4.0
+#: passes over each array a transform pass allocates (page faults, and the copy into a padded one)
+ALLOC_PASSES = 2.0
 #: float32 passes per passband sample of a passband's design
 DESIGN_PASSES = 16.0
 #: complex128 passes per kernel sample and log2 of its size: the impulse response (the real
@@ -310,6 +312,19 @@ def _chain(lengths: Sequence[int], F: Sequence[int], kept: Sequence[int], cb: in
     return cb * fwd, cb * t + rb * kept[0] * kept[1] * kept[2] * fu
 
 
+def _chain_moved(lengths: Sequence[int], F: Sequence[int], kept: Sequence[int], cb: int, rb: int) -> int:
+    """Bytes one channel's product moves besides the transforms' passes (which the flops
+    count): each array a pass allocates (the forward's spectrum, each padded pass's bigger
+    one, the inverse's output) is faulted in and written, ``ALLOC_PASSES`` times its size,
+    and the product reads and writes the spectrum and reads the filter's, three times it."""
+    lt, ls, lv, _ = lengths
+    ft, fs, fv, fu = F
+    fh = fu // 2 + 1
+    made = lt * ls * lv * fh + (lt * ls * fv * fh if lv != fv else 0) + (lt * fs * fv * fh if ls != fs else 0) \
+        + (ft * fs * fv * fh if lt != ft else 0)
+    return int(ALLOC_PASSES * (cb * made + rb * kept[0] * kept[1] * kept[2] * fu) + 3 * cb * ft * fs * fv * fh)
+
+
 def hybrid_flops(shape: Sequence[int], support: Sequence[int], block: Sequence[int],
                  engine: Engine | str | None = None, *, normalize: bool = True, view: bool = False,
                  weighted: bool = False) -> float:
@@ -490,10 +505,10 @@ def _heap_slack(sizes: Sequence[int]) -> int:
 def hybrid_seconds(shape: Sequence[int], support: Sequence[int], block: Sequence[int], rates: Rates,
                    engine: Engine | str | None = None, *, normalize: bool = True, weighted: bool = False,
                    in_itemsize: int = 4, view: bool = False, precision: str = "single") -> float:
-    """Time of :func:`gpulf.hybrid.filter`: its flops at ``rates.fft`` plus its elementwise
-    passes at ``rates.stream``: per block the tile read and prepared, each channel's product
-    and copy into the sums, ``HYBRID_PASSES`` passes over the tile samples of all channels in
-    all, and six over the kept samples (normalisation and write); the kernel's design first."""
+    """Time of :func:`gpulf.hybrid.filter`: its flops at ``rates.fft`` plus the bytes it moves
+    at ``rates.stream``: per block the tile read and prepared (``HYBRID_PASSES`` passes over
+    its samples of all channels), each channel's product (:func:`_chain_moved`), six passes
+    over the kept samples (normalisation and write); the kernel's design first."""
     eng = get_engine(engine)
     rb = 8 if _double(precision) else 4
     nt, ns, nv, nu, nc = _shape5(shape)
@@ -503,6 +518,11 @@ def hybrid_seconds(shape: Sequence[int], support: Sequence[int], block: Sequence
     tiles = nt * ns * lsum_v * lsum_u  # tile samples over all blocks
     kept = nv * nu * (1 if view else nt * ns)
     moved = tiles * (nc * (in_itemsize + HYBRID_PASSES * rb) + (2 * rb if weighted else 0)) + kept * (nc + 1) * rb * 6
+    nblocks = _axis_blocks(nv, bv, support[2])[0] * _axis_blocks(nu, bu, support[3])[0]
+    lv, lu = _axis_blocks(nv, bv, support[2])[3], _axis_blocks(nu, bu, support[3])[3]
+    kt, ks = (1, 1) if view else (nt, ns)
+    moved += nblocks * (nc + (1 if normalize and weighted else 0)) * _chain_moved((nt, ns, lv, lu), F, (kt, ks, bv),
+                                                                                  2 * rb, rb)
     flops = hybrid_flops(shape, support, block, eng, normalize=normalize, view=view, weighted=weighted)
     return design_seconds(support, rates, kernel=True) + flops / rates.fft + moved / rates.stream
 
@@ -534,21 +554,50 @@ def best_block(
     Candidates make ``B + K - 1`` a fast transform length, plus the whole image. The
     overlap-save trade-off: a block spends ``(B + K - 1)^2 / B^2`` of a transform's work per
     output pixel, which falls with B until the ``log F`` of bigger transforms wins; in
-    practice memory decides first. None when no block fits.
+    practice memory decides first. Per block count the shortest block is the one to try
+    (:func:`_per_count`); the widths that fit are found by bisection. None when no block
+    fits.
     """
     eng = get_engine(engine)
     _, _, nv, nu, _ = _shape5(shape)
+
+    def fits(bv: int, bu: int) -> bool:
+        fp = hybrid_footprint(shape, support, (bv, bu), eng, **kw)
+        return fp["host"] <= limit and (device_limit is None or fp["device"] <= device_limit)
+
     best, best_cost = None, math.inf
-    for bv in _candidates(nv, support[2], eng):
-        for bu in _candidates(nu, support[3], eng):
-            fp = hybrid_footprint(shape, support, (bv, bu), eng, **kw)
-            if fp["host"] > limit or (device_limit is not None and fp["device"] > device_limit):
+    wide = _per_count(_candidates(nu, support[3], eng), nu)
+    for bv in _per_count(_candidates(nv, support[2], eng), nv):
+        if not fits(bv, wide[0]):
+            break  # taller blocks need more memory still
+        # memory grows with the width: the widest that fit by bisection (checked again near
+        # the boundary, where fast lengths make small steps back), the operations of each
+        lo, hi = 0, len(wide)
+        while lo < hi:
+            mid = (lo + hi) // 2
+            lo, hi = (mid + 1, hi) if fits(bv, wide[mid]) else (lo, mid)
+        for i, bu in enumerate(wide[:lo + _NEAR]):
+            if i >= lo - _NEAR and not fits(bv, bu):
                 continue
             cost = hybrid_flops(shape, support, (bv, bu), eng, normalize=kw.get("normalize", True),
                                 view=kw.get("view", False), weighted=kw.get("weighted", False))
             if cost < best_cost:
                 best, best_cost = (bv, bu), cost
     return best
+
+
+#: Block widths on either side of the bisected memory boundary that :func:`best_block`
+#: checks one by one.
+_NEAR = 4
+
+
+def _per_count(blocks: list[int], n: int) -> list[int]:
+    """The smallest block of each block count ``ceil(n / b)``: for a count, a longer block
+    only pads the transform (more memory and operations)."""
+    first: dict[int, int] = {}
+    for b in blocks:
+        first.setdefault(-(-n // b), b)
+    return sorted(first.values())
 
 
 def smallest_block(shape, support, engine=None) -> tuple[int, int]:
@@ -629,12 +678,17 @@ def frequency_footprint(
 def frequency_seconds(shape: Sequence[int], support: Sequence[int], rates: Rates, *, normalize: bool = True,
                       weighted: bool = False, precision: str = "single") -> float:
     """Time of the frequency method: the kernel's design, the pruned transforms of one block
-    of the whole light field (:func:`hybrid_flops`) at ``rates.host_fft``, and its
-    elementwise passes (``FREQUENCY_PASSES`` per sample and channel) at ``rates.stream``."""
+    of the whole light field (:func:`hybrid_flops`) at ``rates.host_fft``, and the bytes
+    it moves at ``rates.stream``: its products (:func:`_chain_moved`, the kernel's forward
+    pass too) and elementwise passes (``FREQUENCY_PASSES`` per sample and channel)."""
     nt, ns, nv, nu, nc = _shape5(shape)
     rb = 8 if _double(precision) else 4
+    n4 = (nt, ns, nv, nu)
+    S = overlap.linear_size(n4, support)
     flops = hybrid_flops(shape, support, (nv, nu), "scipy", normalize=normalize, weighted=weighted)
-    moved = FREQUENCY_PASSES * rb * nt * ns * nv * nu * (nc + (1 if weighted else 0))
+    chans = nc + (1 if normalize and weighted else 0)
+    moved = FREQUENCY_PASSES * rb * math.prod(n4) * chans + chans * _chain_moved(n4, S, n4, 2 * rb, rb) \
+        + _chain_moved(support, S, (0, 0, 0), 2 * rb, rb)  # + the kernel's forward pass
     return design_seconds(support, rates, kernel=True) + flops / rates.host_fft + moved / rates.stream
 
 
@@ -683,15 +737,15 @@ def circular_footprint(shape: Sequence[int], *, precision: str = "single", weigh
 def circular_seconds(shape: Sequence[int], rates: Rates, *, normalize: bool = True, weighted: bool = False,
                      precision: str = "single") -> float:
     """Time of the circular method: the half spectrum's design, a transform pair of all
-    channels (and a weight's) at ``rates.host_fft``, ``CIRCULAR_PASSES`` elementwise passes
-    at ``rates.stream``."""
+    channels (and a weight's) at ``rates.host_fft``, their products (:func:`_chain_moved`)
+    and ``CIRCULAR_PASSES`` elementwise passes at ``rates.stream``."""
     nt, ns, nv, nu, nc = _shape5(shape)
     rb = 8 if _double(precision) else 4
     n4 = (nt, ns, nv, nu)
     chans = nc + (1 if normalize and weighted else 0)
     half = nt * ns * nv * (nu // 2 + 1)
     flops = chans * (_transform_flops(n4) + 6.0 * half)
-    moved = CIRCULAR_PASSES * rb * math.prod(n4) * chans
+    moved = chans * (CIRCULAR_PASSES * rb * math.prod(n4) + _chain_moved(n4, n4, n4, 2 * rb, rb))
     return design_seconds(n4[:3] + (nu // 2 + 1,), rates) + flops / rates.host_fft + moved / rates.stream
 
 
