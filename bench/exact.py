@@ -170,7 +170,7 @@ def main(argv=None) -> int:
                 if vs is not None:
                     row["ratio_to_baseline"] = t["median_s"] / base[vs]
                     row["baseline"] = vs
-                    res = out.data if hasattr(out, "data") else out
+                    res = out.data if isinstance(out, gpulf.LightField) else out
                     row["max_abs_diff_vs_float64"] = float(np.abs(res.astype(np.float64) - want).max())
                     if tb is not None and name != "linear (H given)":
                         O = tb.get("output")
