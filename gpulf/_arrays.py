@@ -17,6 +17,7 @@ from __future__ import annotations
 import mmap
 import os
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -163,9 +164,12 @@ def write_outputs(targets: Sequence[tuple], fill: Callable[..., None]) -> list[n
     """:func:`write_output` of several results filled together: ``fill(*arrays)``.
 
     ``targets`` lists ``(out, shape, dtype, name)``; the returned arrays are in that order.
-    No path is renamed into place before ``fill`` has returned.
+    No path is renamed into place before ``fill`` has returned; should a rename fail after
+    another has been made, every target path is removed (the outputs are a pair: a new one
+    beside an old one would be read as a whole).
     """
     made: list[np.ndarray] = []
+    renamed: list[str] = []
 
     def nest(i: int, arrays: list) -> None:
         if i == len(targets):
@@ -173,8 +177,17 @@ def write_outputs(targets: Sequence[tuple], fill: Callable[..., None]) -> list[n
             return
         out, shape, dtype, name = targets[i]
         made.append(write_output(out, shape, dtype, lambda a: nest(i + 1, [*arrays, a]), name))
+        if isinstance(out, (str, os.PathLike)):
+            renamed.append(os.fspath(out))
 
-    nest(0, [])
+    try:
+        nest(0, [])
+    except BaseException:
+        if renamed:  # a later rename failed after an earlier one: no pair is left half new
+            for t in targets:
+                if isinstance(t[0], (str, os.PathLike)):
+                    Path(t[0]).unlink(missing_ok=True)
+        raise
     return made[::-1]  # the innermost target finishes first
 
 

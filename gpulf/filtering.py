@@ -434,12 +434,13 @@ def filter(
             del H
             if view is not None:
                 res, wres = res[view], (None if wres is None else wres[view])
-        res = _store(res, out, "out")
-        if keep_weight and wres is not None:
-            wres = _store(wres, weight_out, "weight_out")
+        pairs = [(res, out, "out")] + ([(wres, weight_out, "weight_out")] if keep_weight and wres is not None else [])
+        res, *stored = _store(pairs)
+        wres = stored[0] if stored else wres
     if not keep_weight:
         wres = None
-    info = {"method": est.method, "estimate": asdict(est), "plan": p.table(), "support": None if K is None else tuple(K),
+    info = {"method": est.method, "estimate": asdict(est), "plan": p.table(),
+            "support": None if K is None else tuple(K),
             "seconds": time.perf_counter() - t0}
     if view is None:
         res = like(template, res, wres)
@@ -447,8 +448,15 @@ def filter(
     return (res, *extra) if extra else res
 
 
-def _store(res: np.ndarray, out, name: str):
-    """An in-RAM result, or its copy into ``out`` (array, memmap or atomic .npy path), slab by slab."""
-    if out is None:
-        return res
-    return _arrays.write_output(out, res.shape, res.dtype, lambda dst: _arrays.write_all(dst, res), name)
+def _store(pairs: list[tuple[np.ndarray, Any, str]]) -> list[np.ndarray]:
+    """In-RAM results, each as it is or copied into its ``out`` (array, memmap or atomic
+    ``.npy`` path) slab by slab; the paths renamed together (:func:`gpulf._arrays.write_outputs`)."""
+    to_write = [(res, out, name) for res, out, name in pairs if out is not None]
+
+    def fill(*targets):
+        for target, (res, _, _) in zip(targets, to_write):
+            _arrays.write_all(target, res)
+
+    written = iter(_arrays.write_outputs([(out, res.shape, res.dtype, name) for res, out, name in to_write], fill)
+                   if to_write else ())
+    return [res if out is None else next(written) for res, out, _ in pairs]

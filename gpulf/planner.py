@@ -120,7 +120,8 @@ def method_name(method: Any, *, auto: bool = True) -> str:
     an old spelling is refused with the name that replaced it."""
     if isinstance(method, str) and method.lower() in _RENAMED:
         new = _RENAMED[method.lower()]
-        hint = " (the output kind, one view or the whole light field, is the output/view argument)" if new == "spatial" else ""
+        hint = (" (the output kind, one view or the whole light field, is the output/view argument)"
+                if new == "spatial" else "")
         raise ParameterError(f"method {method!r} is now called {new!r}{hint}")
     return _checks.choice("method", method, (("auto",) if auto else ()) + METHODS)
 
@@ -1012,15 +1013,16 @@ def plan(
         if eng.on_host:
             fq = frequency_footprint(shape, K, **keep)
             fl = hybrid_flops(shape, K, (nv, nu), "scipy", normalize=normalize, weighted=weighted)
-            est.append(Estimate("frequency", fq["host"], fl, frequency_seconds(shape, K, rates, weighted=weighted, **kw),
-                                fq["host"] <= limit, {"fft_shape": fq["fft_shape"]}))
+            seconds = frequency_seconds(shape, K, rates, weighted=weighted, **kw)
+            est.append(Estimate("frequency", fq["host"], fl, seconds, fq["host"] <= limit,
+                                {"fft_shape": fq["fft_shape"]}))
         else:  # on a GPU engine the frequency method is the hybrid's single block
             one = hybrid_footprint(shape, K, (nv, nu), eng, batch=hybrid_batch(shape, K, (nv, nu), limit, eng, **hkw),
                                    **hkw)
             fl = hybrid_flops(shape, K, (nv, nu), eng, normalize=normalize, view=view, weighted=weighted)
             fits = one["host"] <= limit and (dev_limit is None or one["device"] <= dev_limit)
-            est.append(Estimate("frequency", one["host"], fl, hybrid_seconds(shape, K, (nv, nu), rates, eng, **tkw), fits,
-                                {"fft_shape": one["fft_shape"], "engine": eng.name}, one["device"]))
+            est.append(Estimate("frequency", one["host"], fl, hybrid_seconds(shape, K, (nv, nu), rates, eng, **tkw),
+                                fits, {"fft_shape": one["fft_shape"], "engine": eng.name}, one["device"]))
 
         blk = best_block(shape, K, limit, eng, device_limit=dev_limit, **hkw)
         fits = blk is not None
@@ -1040,9 +1042,11 @@ def plan(
         est.append(Estimate("spatial", sp["host"], 2.0 * ntaps * views * nv * nu * (nc + 1),
                             spatial_seconds(shape, K, ntaps, rates, output=output, weighted=weighted,
                                             in_itemsize=in_itemsize),
-                            sp["host"] <= limit, {"taps": ntaps, "output": output, "views_per_chunk": sp["views_per_chunk"]}))
+                            sp["host"] <= limit,
+                            {"taps": ntaps, "output": output, "views_per_chunk": sp["views_per_chunk"]}))
         # the spatial kernels always normalise and compute in float32
-        unsupported = ("normalize", "always") if not normalize else ("precision", "single") if _double(precision) else None
+        unsupported = (("normalize", "always") if not normalize
+                       else ("precision", "single") if _double(precision) else None)
         if unsupported:
             est[-1].fits = False
             est[-1].params[unsupported[0]] = unsupported[1]

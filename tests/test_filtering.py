@@ -215,17 +215,13 @@ def test_taps_for_is_the_kernel():
     assert len(filtering.taps_for(HYPERFAN, (3, 5, 5, 7), 0.1)) == math.ceil(0.1 * 3 * 5 * 5 * 7)
 
 
-class CountingBuilder:
-    def __init__(self):
-        self.calls = 0
+def test_filter_refuses_before_any_work():
+    calls = []
 
-    def __call__(self, shape):
-        self.calls += 1
+    def b(shape):  # a passband that counts its builds
+        calls.append(shape)
         return HYPERFAN(shape)
 
-
-def test_filter_refuses_before_any_work():
-    b = CountingBuilder()
     lf = np.zeros((9, 9, 128, 128, 3), np.float32)
     with pytest.raises(ResourceError, match="no method fits"):
         gpulf.filter(lf, b, memory_limit="1MiB", support=K)
@@ -233,7 +229,7 @@ def test_filter_refuses_before_any_work():
         gpulf.filter(lf, b, "frequency", memory_limit="20MiB", support=K)
     with pytest.raises(ResourceError, match="method 'circular' needs about"):
         gpulf.filter(lf, b, "circular", memory_limit="20MiB", support=K)
-    assert b.calls == 0
+    assert calls == []
 
 
 def test_filter_argument_errors(small):

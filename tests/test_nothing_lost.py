@@ -25,6 +25,8 @@ tmpfs tests skip, or with ``GPULF_REQUIRE_FAULT_INJECTION`` set (CI) fail.
 
 from __future__ import annotations
 
+import contextlib
+
 import functools
 import json
 import os
@@ -337,7 +339,8 @@ def test_file_size_limit_every_writer_fails_cleanly(tmp_path, small_input, case)
 
 def test_npy_output_without_its_weight_is_not_left(tmp_path, monkeypatch, capsys):
     """The samples of an .npy output are written, its weight file is not (a full disk): a
-    reader would pair the new samples with an older weight file or none, so neither stays."""
+    reader would pair the new samples with an older weight file or none, so neither stays.
+    Written after filtering (backscatter compensation holds the result in memory)."""
     src = tmp_path / "in.npz"
     io.write(src, np.random.default_rng(1).random((3, 3, 8, 8, 1)).astype(np.float32))
     out = tmp_path / "out.npy"
@@ -351,7 +354,43 @@ def test_npy_output_without_its_weight_is_not_left(tmp_path, monkeypatch, capsys
         return real(path, shape, dtype)
 
     monkeypatch.setattr(io, "atomic_npy", weight_fails)
-    rc = main(["filter", str(src), str(out), "--plane", "0", "--method", "frequency"])
+    rc = main(["filter", str(src), str(out), "--plane", "0", "--method", "frequency", "--backscatter", "after"])
     err = capsys.readouterr().err
     assert rc == 1 and "No space left" in err and len(err.strip().splitlines()) == 1, err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in.npz"]
+
+
+@pytest.mark.parametrize("fails", ["weight", "samples' rename"])
+def test_streamed_npy_output_and_its_weight_stay_a_pair(tmp_path, monkeypatch, capsys, fails):
+    """An .npy output and its weight stream into temporaries renamed at the end: a full disk
+    for the weight leaves the earlier pair as it was; a rename failing after the other was
+    made leaves neither."""
+    from gpulf import _arrays
+
+    src = tmp_path / "in.npz"
+    io.write(src, np.random.default_rng(1).random((3, 3, 8, 8, 1)).astype(np.float32))
+    out = tmp_path / "out.npy"
+    out.write_bytes(OLD)
+    io.weight_path(out).write_bytes(OLD)
+    real = _arrays.atomic_memmap
+
+    @contextlib.contextmanager
+    def failing(path, shape, dtype):
+        weight = str(path).endswith(".weight.npy")
+        if fails == "weight" and weight:
+            raise OSError(28, "No space left on device")
+        with real(path, shape, dtype) as mm:
+            yield mm
+            if fails != "weight" and not weight:  # after the weight's rename
+                raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(_arrays, "atomic_memmap", failing)
+    rc = main(["filter", str(src), str(out), "--plane", "0", "--method", "frequency"])
+    err = capsys.readouterr().err
+    assert rc == 1 and "No space left" in err and len(err.strip().splitlines()) == 1, err
+    left = sorted(p.name for p in tmp_path.iterdir() if not p.name.startswith("."))
+    if fails == "weight":
+        assert left == ["in.npz", "out.npy", "out.weight.npy"]
+        assert out.read_bytes() == OLD and io.weight_path(out).read_bytes() == OLD
+    else:
+        assert left == ["in.npz"]
