@@ -382,14 +382,14 @@ _SPATIAL_RATES: dict = {}
 def spatial_rate(backend: _base.Backend) -> float:
     """The backend's measured rate of tap multiply-adds per second (taps x pixels x
     channels) on one slice, in its current kernel mode (measured once per backend, mode and
-    layout; about 0.1 s plus the first kernel build)."""
+    layout; about 0.3 s on a 2-core CPU plus the first kernel build)."""
     tiled = isinstance(backend, _base.KernelBackend) and backend.tiled
     key = (backend.name, backend.label, tiled, getattr(backend, "tile", None), backend.rows, backend.block)
     if key not in _SPATIAL_RATES:
-        n = 512 if backend.gpu else 96
+        n = 1024 if backend.gpu else 256  # 0.2 (CPU) to 3.6 (GPU) G multiply-adds: launch costs stay small
         rng = np.random.default_rng(3)
         lf = rng.random((3, 3, n, n, 3), dtype=np.float32)
-        dv, du = np.meshgrid(np.arange(-4, 4), np.arange(-4, 4), indexing="ij")
+        dv, du = np.meshgrid(np.arange(-4, 4), np.arange(-8, 8), indexing="ij")
         offs = np.stack([np.zeros(dv.size, int), np.zeros(dv.size, int), dv.ravel(), du.ravel()], axis=1)
         offs = np.concatenate([offs + [a, b, 0, 0] for a in (-1, 0, 1) for b in (-1, 0, 1)])
         taps = Taps(offs, rng.random(len(offs)))

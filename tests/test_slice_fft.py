@@ -110,3 +110,12 @@ def test_bad_arguments():
         gpulf.render_slice(lf, fir.Taps([[0, 0, 0, 0]], [1.0]), keep=0.5, method="spatial")
     with pytest.raises(ParameterError, match="view"):
         gpulf.render_slice(lf, HF, (2, 0), method="fft")
+
+
+def test_plan_command_shows_both_one_view_methods(capsys):
+    from gpulf.cli import main
+
+    assert main(["plan", "5x5x32x32x3", "--hyperfan", "0", "1.4", "--bw", "0.05", "--taps", "0.02"]) == 0
+    out = capsys.readouterr().out
+    assert "one view (gpulf render):" in out and "spatial " in out and "exact slice by 2D FFTs" in out
+    assert "gpulf render --method auto picks" in out

@@ -86,4 +86,23 @@ def run(args: argparse.Namespace) -> int:
         print("no method fits the memory limit")
         return 1
     print(f"recommended: {p.recommended}")
+    if p.output == "slice":
+        _one_view(p, passband_from_args(args), _taps(args.taps), args)
     return 0
+
+
+def _one_view(p, passband, taps, args: argparse.Namespace) -> None:
+    """What ``gpulf render`` would run for the centre view: the spatial kernels (at
+    ``--taps``, default all) or the exact slice FFT, by :func:`gpulf.ops.plan_view`."""
+    from ..ops import plan_view
+
+    v = plan_view(p.shape, passband, None, keep=taps, support=args.support,
+                  engine=args.engine if args.engine in ("scipy", "numpy", "cupy") else None)
+    print("one view (gpulf render):")
+    if v["spatial"] is not None:
+        s = v["spatial"]
+        print(f"  spatial  {s['taps']} taps in view on {s['backend']}: about {s['seconds']:.3g} s "
+              f"({s['rate'] / 1e9:.3g} G multiply-adds/s{'' if s['rate_measured'] else ', the peak rate'})")
+    f = v["fft"]
+    print(f"  fft      exact slice by 2D FFTs on {f['engine']}: about {f['seconds']:.3g} s")
+    print(f"  gpulf render --method auto picks {v['choice']}: {v['reason']}")
