@@ -90,7 +90,8 @@ def render_slice(
     method : {"auto", "spatial", "fft"}
     keep : float or int, optional
         A passband's taps kept by the spatial method: a fraction in (0, 1] or a count
-        (default all).
+        (default all). The fft method always filters by the whole kernel (exact); with
+        ``auto`` it is the spatial candidate's tap count.
     support : (Kt, Ks, Kv, Ku), optional
         A passband's kernel support (default :func:`gpulf.fir.kernel_support`).
     engine : {"scipy", "numpy", "cupy"} or Engine, optional
@@ -348,9 +349,10 @@ class Renderer:
         if method == "fft":
             if self._storage == "half":
                 raise ParameterError("storage='half' applies to the spatial method, not method='fft'")
-            res = self._slice_fft().render(filter if keep is None or not callable(filter) or isinstance(filter, Taps)
-                                           else self._spatial_taps(filter, keep, support), view, support=support,
-                                           clamp=clamp, min_weight=min_weight, return_weight=return_weight)
+            if keep is not None and info is None:
+                raise ParameterError("keep applies to the spatial method; method='fft' filters by the whole kernel")
+            res = self._slice_fft().render(filter, view, support=support, clamp=clamp, min_weight=min_weight,
+                                           return_weight=return_weight)
         else:
             out, wout = self._run(self._spatial_taps(filter, keep, support), view, True, clamp, min_weight,
                                   return_weight)

@@ -119,3 +119,13 @@ def test_plan_command_shows_both_one_view_methods(capsys):
     out = capsys.readouterr().out
     assert "one view (gpulf render):" in out and "spatial " in out and "exact slice by 2D FFTs" in out
     assert "gpulf render --method auto picks" in out
+
+
+def test_fft_filters_by_the_whole_kernel():
+    lf = noisy((3, 3, 12, 12, 1), 8, nan=0)
+    with pytest.raises(ParameterError, match="keep applies to the spatial method"):
+        gpulf.render_slice(lf, HF, method="fft", keep=0.1)
+    # with auto, keep sizes the spatial candidate; an fft pick is still exact
+    out, info = gpulf.render_slice(lf, HF, (1, 1), keep=0.1, return_info=True)
+    if info["method"] == "fft":
+        np.testing.assert_allclose(out, gpulf.filter(lf, HF, "frequency")[1, 1], atol=1e-5)
