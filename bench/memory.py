@@ -18,7 +18,8 @@ same run.
 --big-limit, out=OUT.npy, weight_out=OUT.weight.npy)`` (default limit 400 MB; the paper's
 hybrid needed 603 MB), its method, peak and time measured, and a crop of the output checked
 against ``filter_fft`` on the same crop. ``--big-slice`` adds one view of the same memmap by
-the spatial method at ``--big-slice-taps`` of the taps (the paper: 20 MB).
+the spatial method at ``--big-slice-taps`` of the taps, designed in the call and, as the paper
+counts it (20 MB), designed beforehand and loaded from a taps file.
 
 Writes ``bench/results/memory-<machine>.{csv,json,md}`` and prints the markdown table.
 """
@@ -72,11 +73,16 @@ def child(spec: dict) -> None:
     kw = {k: spec[k] for k in ("out", "weight_out", "view", "taps") if spec.get(k) is not None}
     if "view" in kw:
         kw["view"] = tuple(kw["view"])
+    taps = fir.Taps.load(spec["taps_file"]) if spec.get("taps_file") else None
     reset = reset_peak()  # the peak so far (and the parent's, inherited through exec) is not the call's
     rss0, max0 = _rss(), _status("VmHWM")
     t0 = time.perf_counter()
-    _, info = filtering.filter(lf, pb, spec["method"], spec["memory_limit"], support=tuple(spec["support"]),
-                           return_info=True, **kw)
+    if taps is not None:  # the paper's case: taps designed beforehand, one view rendered
+        gpulf.render_slice(lf, taps, kw["view"], method="spatial")
+        info = {"method": "spatial (designed taps)"}
+    else:
+        _, info = filtering.filter(lf, pb, spec["method"], spec["memory_limit"], support=tuple(spec["support"]),
+                                   return_info=True, **kw)
     seconds = time.perf_counter() - t0
     print(json.dumps({"rss_before": rss0, "maxrss_before": max0, "maxrss_after": _status("VmHWM"),
                       "seconds": seconds, "method": info["method"], "peak_reset": reset}))
@@ -107,7 +113,7 @@ CASES = [("frequency", "full", None), ("hybrid", "full", None), ("circular", "fu
          ("spatial", "slice", "slice_taps"), ("spatial", "full", "full_taps")]
 
 
-def measure(clock, pb, shape, method, output, taps, limit, *, inp=None, out=None) -> dict:
+def measure(clock, pb, shape, method, output, taps, limit, *, inp=None, out=None, taps_file=None) -> dict:
     """The plan's estimate for one call, then the call in a subprocess; one result row."""
     K = fir.kernel_support(pb, shape[:2])
     view = None if output == "full" else [shape[0] // 2, shape[1] // 2]
@@ -119,7 +125,7 @@ def measure(clock, pb, shape, method, output, taps, limit, *, inp=None, out=None
     clock.log(f"{'x'.join(map(str, shape))} {label}{' (auto)' if method == 'auto' else ''}: "
               f"estimate {fmt(est.memory)}, {est.seconds:.1f} s ...")
     spec = {"shape": list(shape), "support": list(K), "method": method, "memory_limit": limit, "taps": taps,
-            "view": view, "input": inp, "out": out, "weight_out": wout}
+            "view": view, "input": inp, "out": out, "weight_out": wout, "taps_file": taps_file}
     r = run_child(spec)
     measured = r["maxrss_after"] - r["rss_before"]
     clock.log(f"  measured {fmt(measured)}, {r['seconds']:.1f} s ({r['method']})")
@@ -232,8 +238,19 @@ def big(args, clock, pb) -> list[dict]:
                                         "paper": f"{PAPER_HYBRID_MB} MB"})
             rows.append(row)
         if args.big_slice:
-            row = measure(clock, pb, shape, "spatial", "slice", _count(args.big_slice_taps), "16GiB", inp=str(src))
+            n = _count(args.big_slice_taps)
+            row = measure(clock, pb, shape, "spatial", "slice", n, "16GiB", inp=str(src))
             row["paper_mb"] = PAPER_SLICE_MB
+            rows.append(row)
+            tf = folder / "gpulf-bench-big-taps.npz"
+            taps = fir.design(pb, fir.kernel_support(pb, shape[:2]), views=shape[:2])
+            (taps.keep(fraction=n) if n < 1 else taps.keep(count=n)).save(tf)
+            try:
+                row = measure(clock, pb, shape, "spatial", "slice", n, "16GiB", inp=str(src), taps_file=str(tf))
+            finally:
+                tf.unlink(missing_ok=True)
+            row["paper_mb"] = PAPER_SLICE_MB
+            row["label"] += ", taps designed beforehand"
             rows.append(row)
     finally:
         if not args.keep:

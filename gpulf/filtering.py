@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from . import _arrays, _checks, design, hybrid, ops, planner, reference
+from . import _arrays, _checks, design, hybrid, ops, planner, reference, stream
 from ._atomic import atomic_path
 from ._stages import stage
 from . import backends as _backends
@@ -224,7 +224,8 @@ def _plan(shape, itemsize, mapped, K, output, limit, taps, eng, backend, device,
         shape, K, output, limit, taps, rates=r, engine=eng, precision=precision, in_itemsize=itemsize,
         input_mapped=mapped, weighted=weighted, normalize=normalize, return_weight=keep_weight,
         output_in_memory=not _arrays.is_stream(out), weight_in_memory=not _arrays.is_stream(weight_out),
-        views_per_chunk=max(b - a for a, b in chunks))
+        views_per_chunk=max(b - a for a, b in chunks),
+        spatial_stream_bytes=None if K is None else stream.footprint(shape, K[2] - 1))
 
 
 def plan(

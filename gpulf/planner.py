@@ -763,7 +763,7 @@ BACKEND_BYTES = 40 * 2**20
 
 def spatial_footprint(shape, support, taps: int, *, output: str, views_per_chunk: int, precision: str = "single",
                       normalize: bool = True, return_weight: bool = False, weighted: bool = False,
-                      input_bytes: int = 0) -> dict[str, Any]:
+                      input_bytes: int = 0, streamed_bytes: int | None = None) -> dict[str, Any]:
     """Peak memory of the spatial method (:mod:`gpulf.ops`, OpenCL backend; bytes).
 
     ``output`` is ``"slice"`` (:func:`gpulf.render_slice`) or ``"full"``
@@ -783,6 +783,10 @@ def spatial_footprint(shape, support, taps: int, *, output: str, views_per_chunk
       (``O + r V Nv Nu (C + 1)``);
     - plus ``BACKEND_BYTES`` (the OpenCL program build) from the start, and ``input_bytes``
       (the pages of a memory-mapped input the method reads).
+
+    With ``streamed_bytes`` (a memory-mapped input read band by band, :mod:`gpulf.stream`,
+    whose ``footprint`` the entry passes) the run holds the taps, the output and those bytes;
+    the input is neither checked nor held whole.
     """
     rb = 8 if _double(precision) else 4
     nt, ns, nv, nu, nc = _shape5(shape)
@@ -799,6 +803,9 @@ def spatial_footprint(shape, support, taps: int, *, output: str, views_per_chunk
         "checks": kept + nt * ns * nv * nu * (nc + (1 if weighted else 0)),
         "run": int(kept + sums + max(norm, out + result)),
     }
+    if streamed_bytes is not None:
+        phases = {"design": phases["design"], "run": int(kept + out + streamed_bytes)}
+        return {"host": int(max(phases.values())), "device": 0, "taps": taps, "views_per_chunk": 1, "phases": phases}
     host = max(phases.values()) + input_bytes
     return {"host": int(host), "device": 0, "taps": taps, "views_per_chunk": v, "phases": phases}
 
@@ -955,6 +962,7 @@ def plan(
     output_in_memory: bool = True,
     weight_in_memory: bool = True,
     views_per_chunk: int = 1,
+    spatial_stream_bytes: int | None = None,
 ) -> Plan:
     """Estimate peak memory and time of each method, and recommend one that fits.
 
@@ -981,6 +989,8 @@ def plan(
     output_in_memory, weight_in_memory : the output (the kept weight) is an in-RAM array,
         not written to a memmap. Only the hybrid streams into a memmap; the other methods
         compute in RAM, then copy.
+    spatial_stream_bytes : the spatial method's working memory on a mapped input, which it
+        reads band by band (``gpulf.stream.footprint``); None counts the input as read whole.
     views_per_chunk : output views per launch of the spatial kernels (the backend's
         chunking of this job).
 
@@ -1037,7 +1047,8 @@ def plan(
                             hf["device"]))
 
         sp = spatial_footprint(shape, K, ntaps, output=output, views_per_chunk=views_per_chunk, input_bytes=in_bytes,
-                               weighted=weighted, return_weight=return_weight, **kw)
+                               weighted=weighted, return_weight=return_weight,
+                               streamed_bytes=spatial_stream_bytes if input_mapped else None, **kw)
         views = 1 if view else nt * ns
         est.append(Estimate("spatial", sp["host"], 2.0 * ntaps * views * nv * nu * (nc + 1),
                             spatial_seconds(shape, K, ntaps, rates, output=output, weighted=weighted,

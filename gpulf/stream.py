@@ -22,7 +22,7 @@ from . import _checks, reference
 from .backends import base as _base
 from .fir import Taps
 
-__all__ = ["render_slice_streamed", "convolve_streamed", "CHUNK_BYTES", "is_mapped"]
+__all__ = ["render_slice_streamed", "convolve_streamed", "footprint", "CHUNK_BYTES", "is_mapped"]
 
 #: Bytes of light-field rows read (and prepared) at a time.
 CHUNK_BYTES = 8 * 2**20
@@ -40,6 +40,19 @@ def is_mapped(a: Any) -> bool:
 def _band_rows(nv: int, nu: int, nc: int, halo: int) -> int:
     row = nu * nc * 4
     return int(max(16, min(nv, CHUNK_BYTES // row - halo)))
+
+
+def footprint(shape, halo: int) -> int:
+    """Bytes a streamed gather holds besides its output and taps, for taps reaching ``halo``
+    rows: one chunk of rows (``B + halo`` rows of a view, ``B`` from :data:`CHUNK_BYTES`) as
+    read, as prepared and as the kernel's input, its sums on the device and on the host, the
+    band's float64 accumulators and their normalised copy."""
+    nt, ns, nv, nu, nc = (int(x) for x in shape)
+    band = min(nv, _band_rows(nv, nu, nc, halo))
+    rows = min(nv, band + halo)
+    chunk = rows * nu * nc * 4
+    sums = rows * nu * (nc + 1) * 4
+    return int(3 * chunk + 2 * sums + band * nu * (nc + 1) * (8 + 4))
 
 
 def render_slice_streamed(src: np.ndarray, wsrc: np.ndarray | None, taps: Taps, view: tuple[int, int],

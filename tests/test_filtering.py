@@ -90,6 +90,21 @@ def test_plan_takes_arrays_memmaps_lightfields_and_shapes(tmp_path):
     assert by["lightfield"]["spatial"].seconds > by["memmap"]["spatial"].seconds
 
 
+def test_plan_streams_the_spatial_slice_of_a_memmap(tmp_path):
+    """A view of a mapped light field is read band by band (gpulf.stream): its estimate holds
+    the taps, the view and one band, not the input, so it does not grow with the grid."""
+    est = {}
+    for n in (3, 9):
+        shape = (n, n, 256, 256, 3)
+        mm = np.lib.format.open_memmap(tmp_path / f"lf{n}.npy", mode="w+", dtype=np.float32, shape=shape)
+        est[n] = gpulf.plan(mm, HYPERFAN, "slice", "1GiB", 500, support=K)["spatial"]
+    held = gpulf.plan(np.zeros(shape, np.float32), HYPERFAN, "slice", "1GiB", 500, support=K)["spatial"]
+    assert est[9].memory < held.memory
+    assert est[3].memory == est[9].memory
+    view = 256 * 256 * 3 * 4
+    assert view < est[9].memory < 9 * view + planner.BACKEND_BYTES + 2 * 2**20
+
+
 def test_plan_knows_where_the_output_goes(tmp_path):
     """The hybrid streams into memmaps: told so, the plan finds it fits where held in RAM
     nothing does (the issue's 2 GiB case, scaled down)."""
