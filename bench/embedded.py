@@ -51,7 +51,7 @@ from _common import RunClock, machine, markdown, parser, timeit, write_results  
 import gpulf  # noqa: E402
 from gpulf import design, fir, metrics, progress, reference, simulate  # noqa: E402
 from gpulf.export import PRECISIONS, export, toolchain  # noqa: E402
-from gpulf.export.precision import sample_bits  # noqa: E402
+from gpulf.precision import sample_bits  # noqa: E402
 
 PASSBAND = {"kind": "hyperfan", "slope1": 0.0, "slope2": 1.4, "bw": 0.05, "hypercone_bw": 0.03}
 FRACTIONS = (0.05, 0.02)

@@ -171,7 +171,7 @@ def bench_backend(name: str, lf: np.ndarray, sets: dict, exact: dict, base: dict
     c = ((nt - 1) // 2, (ns - 1) // 2)
     res = {"backend": name, "device": be.label, "sweep": [], "slice": [], "full": [], "precision": []}
     r = Renderer(lf, backend=be)
-    rh = None
+    rh = rt = None
     fma = peak.get("peak_fma_per_s")
 
     def row(kind, setname, taps, seconds, **extra):
@@ -230,8 +230,8 @@ def bench_backend(name: str, lf: np.ndarray, sets: dict, exact: dict, base: dict
         # reduced precision at that count: half storage, half taps
         if rh is None:
             rh = Renderer(lf, backend=be, storage="half")
-        for label, rr, tt in (("float32 storage, float32 taps", r, t), ("half storage", rh, t),
-                              ("half taps", r, fir.Taps(t.offsets, t.weights.astype(np.float16).astype(np.float32)))):
+            rt = Renderer(lf, backend=be, taps_precision="float16")
+        for label, rr, tt in (("float32 storage, float32 taps", r, t), ("half storage", rh, t), ("half taps", rt, t)):
             img = rr.render_slice(tt, c, method="spatial", clamp=False)
             tm = timeit(lambda: rr.render_slice(tt, c, method="spatial"), reps=args.reps)
             res["precision"].append(row("precision", setname, tt, tm["median_s"], variant=label,

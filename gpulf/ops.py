@@ -19,6 +19,7 @@ import numpy as np
 
 from . import _checks
 from . import backends as _backends
+from . import precision as _precision
 from .errors import ParameterError, ParameterTypeError
 from . import slice_fft as _slice_fft
 from . import stream as _stream
@@ -33,6 +34,8 @@ __all__ = ["render_slice", "convolve", "shift_sum", "Renderer", "plan_view", "MI
 #: given or designed and kept), ``fft`` (the exact slice by 2D FFTs, :mod:`gpulf.slice_fft`),
 #: ``auto`` (the one estimated faster, :func:`plan_view`).
 VIEW_METHODS = ("auto", "spatial", "fft")
+#: The spatial method's tap weights: as designed, or rounded to IEEE half (gpulf.precision).
+TAPS_PRECISIONS = ("float32", "float16")
 
 MIN_WEIGHT = _checks.MIN_WEIGHT
 
@@ -60,6 +63,7 @@ def render_slice(
     return_weight: bool = False,
     precision: str = "single",
     storage: str = "single",
+    taps_precision: str = "float32",
     return_info: bool = False,
 ):
     """Filter one view of a light field: only the pixels of view ``(t0, s0)`` are computed.
@@ -113,6 +117,12 @@ def render_slice(
         The samples (and weight) as the spatial kernels read them: float32, or IEEE half
         (half the bytes moved; each sample rounded to 11 significant bits, a relative error
         of at most 2^-11, before the float32 sums). "half" needs a kernel backend.
+    taps_precision : {"float32", "float16"}
+        The spatial method's tap weights: as designed, or rounded to IEEE half as a device
+        storing its taps in half precision holds them (each weight times a power of two that
+        puts the largest in [2^14, 2^15), so none underflows; :func:`gpulf.precision.quantise`,
+        as ``gpulf export --precision float16``). gpulf's kernels still read them as float32:
+        this prices the accuracy, the time is that of float32 taps.
     return_info : bool
         Also return a dict: the method run and why, and both estimates (:func:`plan_view`).
 
@@ -123,7 +133,7 @@ def render_slice(
     info : dict, only with ``return_info``
     """
     r = Renderer(lf, weight, backend=backend, device=device, precision=precision, storage=storage, engine=engine,
-                 upload=False)
+                 taps_precision=taps_precision, upload=False)
     return r.render_slice(filter, view, method=method, keep=keep, support=support, clamp=clamp,
                           min_weight=min_weight, return_weight=return_weight, return_info=return_info)
 
@@ -140,6 +150,7 @@ def convolve(
     return_weight: bool = False,
     precision: str = "single",
     storage: str = "single",
+    taps_precision: str = "float32",
 ):
     """Filter a whole light field by the gather convolution: every view of
     :func:`render_slice` with taps, computed in chunks of views (progress shown on a
@@ -152,7 +163,8 @@ def convolve(
     out : ndarray, the input's shape, float32 (float64 for "double")
     weight : ndarray (Nt, Ns, Nv, Nu), only with ``return_weight``
     """
-    r = Renderer(lf, weight, backend=backend, device=device, precision=precision, storage=storage, upload=False)
+    r = Renderer(lf, weight, backend=backend, device=device, precision=precision, storage=storage,
+                 taps_precision=taps_precision, upload=False)
     return r.convolve(taps, clamp=clamp, min_weight=min_weight, return_weight=return_weight)
 
 
@@ -218,7 +230,7 @@ class Renderer:
     ----------
     lf : array_like (Nt, Ns, Nv, Nu, C) or (Nt, Ns, Nv, Nu), or LightField
     weight : array_like (Nt, Ns, Nv, Nu), optional
-    backend, device, precision, storage, engine : as for :func:`render_slice`.
+    backend, device, precision, storage, taps_precision, engine : as for :func:`render_slice`.
     upload : bool
         Upload the light field to the spatial backend's device now (default), or at the
         first spatial render.
@@ -232,9 +244,10 @@ class Renderer:
 
     def __init__(self, lf: Any, weight: Any = None, *, backend: str | None = None,
                  device: str | int | None = None, precision: str = "single", storage: str = "single",
-                 engine: Any = None, upload: bool = True):
+                 engine: Any = None, taps_precision: str = "float32", upload: bool = True):
         self.backend = _backends.get(backend, device)
         self._storage = _base.check_storage(storage, self.backend)
+        self._taps_precision = _checks.choice("taps_precision", taps_precision, TAPS_PRECISIONS)
         p = _checks.choice("precision", precision, ("single", "double"))
         self._precision = p
         self._dtype = np.float32 if p == "single" else np.float64
@@ -293,6 +306,8 @@ class Renderer:
         return self._taps[key]
 
     def _run(self, taps: Taps, view, slice_only: bool, clamp: bool, min_weight: float, return_weight: bool):
+        if self._taps_precision != "float32":
+            taps = _precision.quantise(_base._check_taps(taps), self._taps_precision).taps(taps.meta)
         if self._x is None:
             return self._run_streamed(taps, view, slice_only, clamp, min_weight, return_weight)
         job = _base.plan_taps(self._x, self._w, taps, self.backend, view=view, clamp=clamp, min_weight=min_weight,
@@ -347,8 +362,8 @@ class Renderer:
                 method = info["choice"]
             info = {**info, "method": method}
         if method == "fft":
-            if self._storage == "half":
-                raise ParameterError("storage='half' applies to the spatial method, not method='fft'")
+            if self._storage == "half" or self._taps_precision != "float32":
+                raise ParameterError("storage='half' and taps_precision apply to the spatial method, not method='fft'")
             if keep is not None and info is None:
                 raise ParameterError("keep applies to the spatial method; method='fft' filters by the whole kernel")
             res = self._slice_fft().render(filter, view, support=support, clamp=clamp, min_weight=min_weight,

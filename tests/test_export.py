@@ -2,7 +2,7 @@
 
 The exported C is compiled with ``gcc -std=c99 -Wall -Wextra -Werror``, run on small light
 fields and compared with :func:`gpulf.render_slice` on the same (stored) taps: float32 to
-1e-5; every precision within the bound of :mod:`gpulf.export.precision` against the exact
+1e-5; every precision within the bound of :mod:`gpulf.precision` against the exact
 filter (float64 sums of the source taps, computed independently here). The OpenCL host runs
 against PoCL through the system ICD loader; the aarch64 build runs under qemu-aarch64.
 
@@ -32,7 +32,7 @@ from gpulf.backends import kernel_dir
 from gpulf.errors import BackendError, InputFileNotFoundError, ParameterError, ParameterTypeError
 from gpulf.export import PRECISIONS, error_bound, export, quantise, toolchain, workspace_bytes
 from gpulf.export.layout import layout
-from gpulf.export.precision import BLOCK
+from gpulf.precision import BLOCK
 
 TOOLS = ("gcc", "aarch64", "qemu", "opencl-host")
 #: The tools of this file that GPULF_REQUIRE_TOOLS names (it also names other files' tools, e.g. browser).
@@ -267,7 +267,7 @@ def test_reduced_precisions_within_their_bound(exports, precision, dtype):
     if precision == "float16":
         assert np.abs(img - stored_ref).max() <= 1e-5
     else:  # only the samples' quantisation and the rounded division remain
-        from gpulf.export.precision import sample_error
+        from gpulf.precision import sample_error
 
         e_x = sample_error(e.stored, dtype)
         _, wsum = gpulf.render_slice(lf, fir.Taps(e.stored.offsets, np.abs(e.stored.weights)), view,
@@ -278,7 +278,7 @@ def test_reduced_precisions_within_their_bound(exports, precision, dtype):
 
 def test_int16_uint8_keeps_every_sample_bit(exports):
     e, _ = exports["int16"]
-    from gpulf.export.precision import sample_bits, sample_error
+    from gpulf.precision import sample_bits, sample_error
 
     assert e.stored.sample_bits_max >= 8, "the test filter should leave room for 8-bit samples"
     assert sample_bits(e.stored, "uint8") == 8 and sample_error(e.stored, "uint8") == 2.0**-24

@@ -131,6 +131,31 @@ def test_bad_arguments(lf, taps, call, error, message):
         call(lf, taps)
 
 
+@pytest.mark.parametrize("name", [n for n, _ in backends.available()])
+def test_half_precision_taps_are_the_half_rounded_weights(lf, taps, name):
+    """taps_precision="float16": each weight scaled by the power of two that puts the largest
+    in [2^14, 2^15), rounded to binary16 and scaled back; the output is the FFT oracle's for
+    those weights, and differs from float32 taps by at most the rounding of the weights."""
+    w = taps.weights.astype(np.float64)
+    shift = 14 - int(np.floor(np.log2(np.abs(w).max())))
+    w16 = np.ldexp(np.ldexp(w, shift).astype(np.float16).astype(np.float64), -shift)
+    assert np.any(w16 != w) and np.all(np.abs(w16 - w) <= 2.0**-11 * np.abs(w) + 2.0**(-shift - 25))
+    half = fir.Taps(taps.offsets[w16 != 0], w16[w16 != 0])
+    out = gpulf.convolve(lf, taps, backend=name, clamp=False, taps_precision="float16")
+    assert np.abs(out - _oracle(lf, half)).max() <= 2e-6
+    one = gpulf.render_slice(lf, taps, (2, 0), backend=name, clamp=False, taps_precision="float16")
+    assert np.abs(one - _oracle(lf, half)[2, 0]).max() <= 2e-6
+    assert np.abs(out - _oracle(lf, taps)).max() <= 1e-3
+
+
+def test_half_precision_taps_are_a_spatial_option(lf, taps):
+    with pytest.raises(ParameterError, match="taps_precision must be one of"):
+        gpulf.render_slice(lf, taps, backend="numpy", taps_precision="int8")
+    pb = design.passband("hyperfan", slope1=0, slope2=1, bw=0.1)
+    with pytest.raises(ParameterError, match="taps_precision apply to the spatial method"):
+        gpulf.render_slice(lf, pb, method="fft", taps_precision="float16")
+
+
 def test_double_precision_needs_numpy(lf, taps):
     for name, _ in backends.available():
         if name != "numpy":

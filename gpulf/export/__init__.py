@@ -6,9 +6,9 @@ the taps as a C header, a portable C99 renderer that streams the input rows it n
 light field), its command-line front end ``gpulf_render``, an OpenCL 1.2 host program running
 gpulf's own ``kernels/convolve.cl``, a Makefile (cross-compilers through ``CC=``) and a
 README. Weights are stored at float32, float16 or int16 (fixed point with 32-bit sums, for
-devices without an FPU); :mod:`gpulf.export.precision` derives the error bound of each.
+devices without an FPU); :mod:`gpulf.precision` derives the error bound of each.
 
-Modules: :mod:`~gpulf.export.precision` (weights, scaling, bounds),
+Modules: :mod:`~gpulf.precision` (weights, scaling, bounds),
 :mod:`~gpulf.export.layout` (tap groups, workspace formula), :mod:`~gpulf.export.header`
 (the generated C), :mod:`~gpulf.export.folder` (the folder), :mod:`~gpulf.export.toolchain`
 (building and running an export from Python: compilers, qemu, an ICD for a pip PoCL).
@@ -18,6 +18,6 @@ from __future__ import annotations
 
 from .folder import Export, export
 from .layout import workspace_bytes
-from .precision import PRECISIONS, StoredTaps, error_bound, quantise
+from ..precision import PRECISIONS, StoredTaps, error_bound, quantise
 
 __all__ = ["export", "Export", "PRECISIONS", "StoredTaps", "quantise", "error_bound", "workspace_bytes"]

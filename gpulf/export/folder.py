@@ -23,7 +23,7 @@ from ..fir import Taps, kernel_support
 from ..filtering import taps_for
 from .header import cl_tuning_header, taps_header
 from .layout import SAMPLE_BYTES, layout, workspace_bytes
-from .precision import BLOCK, PRECISIONS, StoredTaps, quantise
+from ..precision import BLOCK, PRECISIONS, StoredTaps, quantise
 
 __all__ = ["export", "Export", "SOURCES"]
 
@@ -205,7 +205,7 @@ def export(out_dir: str | os.PathLike, filter: Taps | Any, *, views: tuple[int, 
     keep : float or int, optional
         Keep the largest taps: a fraction in (0, 1] or a count (default all).
     precision : {"float32", "float16", "int16"}
-        Weights and arithmetic of the renderer (:mod:`gpulf.export.precision`).
+        Weights and arithmetic of the renderer (:mod:`gpulf.precision`).
     min_weight : float
         Weight sums at or below it mark a pixel invalid (output 0).
 

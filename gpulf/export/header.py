@@ -10,7 +10,7 @@ import numpy as np
 from ..backends import base
 from ..backends.opencl import OpenCLBackend
 from .layout import Layout
-from .precision import BLOCK, StoredTaps
+from ..precision import BLOCK, StoredTaps
 
 __all__ = ["taps_header", "cl_tuning_header"]
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from .. import _checks
 from ..errors import ParameterError
-from .precision import NATIVE_BITS, StoredTaps
+from ..precision import NATIVE_BITS, StoredTaps
 
 __all__ = ["Layout", "layout", "workspace_bytes", "SAMPLE_BYTES"]
 

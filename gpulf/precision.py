@@ -1,4 +1,8 @@
-"""Tap weights at the exported precisions, their scaling, and what each costs in accuracy.
+"""Tap weights at reduced precisions, their scaling, and what each costs in accuracy.
+
+Used by :mod:`gpulf.export` (the renderer it writes stores the weights so) and by the
+renderers' ``taps_precision`` (:func:`gpulf.render_slice`: the same rounded weights run by
+gpulf's kernels, to price a device's half-precision taps before exporting).
 
 Three precisions, by what the target computes with:
 
@@ -39,10 +43,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import _checks, reference
-from ..backends.bound import accumulation_bound, accumulation_c
-from ..errors import ParameterError
-from ..fir import Taps
+from . import _checks, reference
+from .backends.bound import accumulation_bound, accumulation_c
+from .errors import ParameterError
+from .fir import Taps
 
 __all__ = ["PRECISIONS", "BLOCK", "StoredTaps", "quantise", "sample_bits", "sample_error", "error_bound"]
 
