@@ -33,6 +33,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -42,7 +43,7 @@ sys.path.insert(0, str(ROOT))
 
 import gpulf  # noqa: E402
 from _common import RunClock, _rss, _status, machine, markdown, parser, reset_peak, write_results  # noqa: E402
-from gpulf import _arrays, design, filtering, fir, planner, progress  # noqa: E402
+from gpulf import _arrays, design, filtering, fir, planner, progress, stream  # noqa: E402
 
 PASSBAND = {"kind": "hyperfan", "slope1": 0.0, "slope2": 2.0, "bw": 0.035}
 #: The paper's figures for a 17x17x1024x1024x3 light field (Section 5.5, Table 2).
@@ -121,6 +122,11 @@ def measure(clock, pb, shape, method, output, taps, limit, *, inp=None, out=None
     lf_or_shape = shape if inp is None else np.load(inp, mmap_mode="r")
     p = gpulf.plan(lf_or_shape, pb, output, limit, taps, support=K, out=out, weight_out=wout)
     est = p.choose(method)
+    if taps_file is not None:  # no design in the call: the plan's run phase is the estimate
+        n = len(fir.Taps.load(taps_file))
+        fp = planner.spatial_footprint(shape, K, n, output="slice", views_per_chunk=1,
+                                       streamed_bytes=stream.footprint(shape, K[2] - 1))
+        est = replace(est, memory=fp["phases"]["run"], params={**est.params, "taps": n, "designed": "beforehand"})
     label = f"{est.method}" + (f" ({output}, {est.params['taps']:,} taps)" if est.method == "spatial" else "")
     clock.log(f"{'x'.join(map(str, shape))} {label}{' (auto)' if method == 'auto' else ''}: "
               f"estimate {fmt(est.memory)}, {est.seconds:.1f} s ...")

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from . import _checks, reference
+from . import _arrays, _checks, reference
 from .backends import base as _base
 from .fir import Taps
 
@@ -77,6 +77,7 @@ def render_slice_streamed(src: np.ndarray, wsrc: np.ndarray | None, taps: Taps, 
                 for v in views}
     halo = int(off[:, 2].max() - min(0, off[:, 2].min()))
     band = _band_rows(nv, nu, nc, halo)
+    pages, wpages = _arrays.Pages(src), _arrays.Pages(wsrc)  # rows read leave the resident set
     for v0 in range(0, nv, band):
         v1 = min(nv, v0 + band)
         acc = np.zeros((v1 - v0, nu, nc))
@@ -84,8 +85,12 @@ def render_slice_streamed(src: np.ndarray, wsrc: np.ndarray | None, taps: Taps, 
         for (dt, ds), (o, ww) in per_view.items():
             r0 = max(0, min(v0, v0 + int(o[:, 2].min())))
             r1 = min(nv, max(v1, v1 + int(o[:, 2].max())))
-            x = np.asarray(src[t0 + dt, s0 + ds, r0:r1])[None, None]
-            wx = None if wsrc is None else np.asarray(wsrc[t0 + dt, s0 + ds, r0:r1])[None, None]
+            x = np.array(src[t0 + dt, s0 + ds, r0:r1])[None, None]
+            pages.release(src[t0 + dt, s0 + ds, r0:r1])
+            wx = None
+            if wsrc is not None:
+                wx = np.array(wsrc[t0 + dt, s0 + ds, r0:r1])[None, None]
+                wpages.release(wsrc[t0 + dt, s0 + ds, r0:r1])
             x, wx, _ = reference.prepare(x, wx, dtype=np.float32)
             x = np.ascontiguousarray(x)
             wx = None if wx is None else np.ascontiguousarray(wx, dtype=np.float32)

@@ -3,6 +3,8 @@ in-memory path, read in bounded chunks."""
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -57,6 +59,29 @@ def test_full_output_streams_too(tmp_path, monkeypatch):
     a = gpulf.convolve(np.load(tmp_path / "small.npy", mmap_mode="r"), taps, backend="numpy", clamp=False)
     b = gpulf.convolve(lf, taps, backend="numpy", clamp=False)
     np.testing.assert_allclose(a, b, atol=1e-12, rtol=0)
+
+
+def _rss_file() -> int:
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) * 1024 for line in f if line.startswith("RssFile:"))
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="needs Linux /proc/self/status (RssFile)")
+def test_rows_read_leave_the_resident_set(tmp_path):
+    """Pages of a map count in the resident set once read: the streamed view drops each
+    band's pages, so a view of a 50 MB map stays far below the map's size."""
+    shape = (5, 5, 512, 512, 2)
+    mm = np.lib.format.open_memmap(tmp_path / "big.npy", mode="w+", dtype=np.float32, shape=shape)
+    for t in range(5):
+        mm[t] = 0.5
+    mm.flush()
+    del mm
+    m = np.load(tmp_path / "big.npy", mmap_mode="r")
+    before = _rss_file()
+    out = gpulf.render_slice(m, TAPS, (2, 2), backend="numpy")
+    grown = _rss_file() - before
+    assert np.allclose(out, 0.5, atol=1e-6)
+    assert grown < 0.25 * m.nbytes, f"the resident set grew by {grown / 2**20:.1f} MiB of {m.nbytes / 2**20:.0f}"
 
 
 def test_fft_method_reads_a_map_whole(mapped):
