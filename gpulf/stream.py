@@ -45,14 +45,16 @@ def _band_rows(nv: int, nu: int, nc: int, halo: int) -> int:
 def footprint(shape, halo: int) -> int:
     """Bytes a streamed gather holds besides its output and taps, for taps reaching ``halo``
     rows: one chunk of rows (``B + halo`` rows of a view, ``B`` from :data:`CHUNK_BYTES`) as
-    read, as prepared and as the kernel's input, its sums on the device and on the host, the
-    band's float64 accumulators and their normalised copy."""
+    read, as prepared, as the kernel's contiguous input and its copy on the device (PoCL's
+    buffers are host memory); its sums on the device, as returned and as sliced; the band's
+    float64 accumulators and their normalised copy. Measured for a view of a
+    17x17x1024x1024x3 map (bench/memory.py): within 5 % of the peak."""
     nt, ns, nv, nu, nc = (int(x) for x in shape)
     band = min(nv, _band_rows(nv, nu, nc, halo))
     rows = min(nv, band + halo)
     chunk = rows * nu * nc * 4
     sums = rows * nu * (nc + 1) * 4
-    return int(3 * chunk + 2 * sums + band * nu * (nc + 1) * (8 + 4))
+    return int(4 * chunk + 3 * sums + band * nu * (nc + 1) * (8 + 4))
 
 
 def render_slice_streamed(src: np.ndarray, wsrc: np.ndarray | None, taps: Taps, view: tuple[int, int],
