@@ -130,6 +130,18 @@ LAYOUTS = [
 ]
 
 
+def test_the_gpu_default_layouts_against_the_oracle(tiled):
+    """Each backend's GPU layout (set from the H200 sweep) runs here too, on a light field
+    larger than its tile."""
+    tiled.tile = type(tiled).tiles[1]
+    lf = np.random.default_rng(8).random((3, 3, 40, 170, 3), dtype=np.float32)
+    taps = fir.design(HF, pad=(5, 5, 64, 64), views=(3, 3)).keep(fraction=0.05)
+    k, o = taps.to_kernel()
+    ref = reference.convolve_fft(lf.astype(np.float64), k, o)
+    out, wout = gpulf.convolve(lf, taps, backend=tiled, clamp=False, return_weight=True)
+    assert (np.abs(out - ref) <= bound(lf, taps, None, ref, wout, base.kernel_c(tiled))).all()
+
+
 @pytest.mark.parametrize("layout", LAYOUTS, ids=["small", "vb2", "vb3"])
 @pytest.mark.parametrize("weighted", [False, True], ids=["ones", "weights"])
 def test_tiled_kernels_against_the_oracle(tiled, layout, weighted):

@@ -90,6 +90,10 @@ class OpenCLBackend(KernelBackend):
     #: per term (bench/results/kernels-cpu-*: 9x9x128x128x3, 2 cores, rows 8); the GPU
     #: default waits for a measurement (bench/gpu.py).
     blocks = (16, 1)
+    #: On an NVIDIA H200 (bench/results/gpu-opencl-*-h200) 80x16 pixels per work-group, 5x1
+    #: per work-item, was the fastest of eight layouts for both hyperfans of 17x17x1024x1024x3
+    #: (2.16e12 multiply-adds/s at 40,000 taps, 7 % above the shared default 56x16, 7x1).
+    tiles = (tiles.TileConfig(), tiles.TileConfig(tu=80, q=5, r=1))
 
     @classmethod
     def devices(cls) -> list[tuple[str, Any]]:

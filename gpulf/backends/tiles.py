@@ -60,8 +60,9 @@ class TileConfig:
     The default (56 x 16 pixels per work-group, 7 columns per work-item) is, among the
     layouts ``bench/kernel_resources.py`` compiles for an H100 (sm_90), one that keeps every
     sum in registers with the most multiply-adds per local load (28 per 10) and room for
-    five work-groups per SM (OpenCL: 101 registers; Warp: 178). It has not been timed on a
-    GPU yet: ``bench/gpu.py`` sweeps the layouts there.
+    five work-groups per SM (OpenCL: 101 registers; Warp: 178). On an NVIDIA H200
+    (``bench/gpu.py``, bench/results/gpu-*-h200) it was Warp's fastest layout at 40,000 taps;
+    OpenCL on GPUs defaults to 80 x 16 with 5 x 1 per work-item, its fastest there.
 
     Attributes
     ----------
