@@ -248,6 +248,7 @@ class Renderer:
         self.backend = _backends.get(backend, device)
         self._storage = _base.check_storage(storage, self.backend)
         self._taps_precision = _checks.choice("taps_precision", taps_precision, TAPS_PRECISIONS)
+        self._rounded_pair: tuple = (None, None)
         p = _checks.choice("precision", precision, ("single", "double"))
         self._precision = p
         self._dtype = np.float32 if p == "single" else np.float64
@@ -305,9 +306,16 @@ class Renderer:
             self._taps = {key: taps}  # one design at a time: a full support's taps are large
         return self._taps[key]
 
+    def _rounded(self, taps: Taps) -> Taps:
+        """``taps`` at :attr:`taps_precision`, the last ones kept (a render loop reuses them)."""
+        if self._rounded_pair[0] is not taps:
+            q = _precision.quantise(_base._check_taps(taps), self._taps_precision).taps(taps.meta)
+            self._rounded_pair = (taps, q)
+        return self._rounded_pair[1]
+
     def _run(self, taps: Taps, view, slice_only: bool, clamp: bool, min_weight: float, return_weight: bool):
         if self._taps_precision != "float32":
-            taps = _precision.quantise(_base._check_taps(taps), self._taps_precision).taps(taps.meta)
+            taps = self._rounded(taps)
         if self._x is None:
             return self._run_streamed(taps, view, slice_only, clamp, min_weight, return_weight)
         job = _base.plan_taps(self._x, self._w, taps, self.backend, view=view, clamp=clamp, min_weight=min_weight,
