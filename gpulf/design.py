@@ -9,7 +9,14 @@ All builders return the magnitude response ``H`` in FFT order (``ifftshift`` app
   response by the Gaussian rolloff ``exp(-d2 ln(sqrt 2) / bw**2)`` (-3 dB at distance ``bw``)
   or the Butterworth-like ``(1 + (sqrt(d2)/bw)**(2 order))**-1/2``;
 - Hermitian symmetry enforced by ``H = max(H, H(-Omega))`` over the point reflection and the
-  (s, u) and (t, v) pair reflections.
+  (s, u) and (t, v) pair reflections;
+- an optional spatial band (``spatial_bw``, every family): the passband times the same rolloff
+  of the spatial radius, ``H * exp(-ln(sqrt 2) (Omega_v^2 + Omega_u^2) / spatial_bw**2)``
+  (Butterworth: ``(1 + (|Omega_vu| / spatial_bw)**(2 order))**-1/2``), evaluated on the
+  principal spatial frequencies (no aliased tiles). The factor is symmetric under every
+  reflection above, so it is applied after the symmetry step; in an (s, u) slice it is the
+  rolloff of ``Omega_u`` alone. The toolbox has no such factor: ``spatial_bw=None`` (default)
+  leaves every passband exactly the toolbox's.
 
 This reproduces the MATLAB Light Field Toolbox v0.5 (``LFBuild4DFreq*``, ``LFBuild2DFreq*``)
 number for number, including its treatment of aliased components: with ``aliased=True`` the
@@ -65,6 +72,7 @@ OPTIONS: dict[str, Any] = {
     "extent": 1.0,
     "aliased": False,
     "window": False,
+    "spatial_bw": None,
 }
 
 _LN_SQRT2 = math.log(math.sqrt(2.0))
@@ -80,6 +88,7 @@ class _Options:
     extent: tuple[float, ...]
     aliased: bool
     window: bool
+    spatial_bw: float | None
 
 
 def _options(func: str, opts: Mapping[str, Any], ndim: int) -> _Options:
@@ -94,6 +103,7 @@ def _options(func: str, opts: Mapping[str, Any], ndim: int) -> _Options:
         extent=_checks.vector("extent", o["extent"], ndim, lo=0, lo_open=True, hi=64),
         aliased=_checks.boolean("aliased", o["aliased"]),
         window=_checks.boolean("window", o["window"]),
+        spatial_bw=None if o["spatial_bw"] is None else _bw("spatial_bw", o["spatial_bw"]),
     )
 
 
@@ -292,6 +302,23 @@ def _finish_half(shape: tuple[int, ...], d2: np.ndarray, bw: float, opts: _Optio
     return h
 
 
+def _spatial(h: np.ndarray, opts: _Options, shape: tuple[int, ...]) -> np.ndarray:
+    """Multiply ``h`` in place by the spatial band of ``opts.spatial_bw`` (no-op for None).
+
+    The rolloff of ``d2 = Omega_v^2 + Omega_u^2`` (4D) or ``Omega_u^2`` (an (s, u) slice):
+    one ``(Nv, Nu)`` (or ``(Nu,)``) array broadcast over the angular axes. ``shape`` is the
+    passband's whole shape; ``h`` may hold only the real FFT's half of its last axis.
+    """
+    if opts.spatial_bw is None:
+        return h
+    dt = opts.dtype
+    spatial = range(h.ndim - 2, h.ndim) if h.ndim == 4 else (h.ndim - 1,)
+    axes = [np.fft.ifftshift(frequency_axis(shape[i], dt))[: h.shape[i]] * dt(opts.aspect[i]) for i in spatial]
+    d2 = sum(a * a for a in _broadcast(axes))
+    h *= _rolloff(np.array(d2, dtype=dt), opts.spatial_bw, opts)
+    return h
+
+
 # --- squared distances (broadcast coordinates P = (t, s, v, u) or (s, u)) -----------------
 
 
@@ -369,11 +396,12 @@ def _build4(func: str, shape, bw: float, dist, opts: Mapping[str, Any], half: bo
     m = shp[3] // 2 + 1
     if not half:
         _check_size(func, shp, o.dtype)
-        return _finish(_distance(shp, o, dist), bw, o, symmetric=True)
+        return _spatial(_finish(_distance(shp, o, dist), bw, o, symmetric=True), o, shp)
     if o.aliased:  # the tiles' symmetry step needs the whole domain
         return np.ascontiguousarray(_build4(func, shp, bw, dist, opts)[..., :m])
     _check_size(func, shp[:3] + (m,), o.dtype)
-    return _finish_half(shp, _distance(shp, o, dist, (slice(None),) * 3 + (slice(0, m),)), bw, o, dist)
+    return _spatial(_finish_half(shp, _distance(shp, o, dist, (slice(None),) * 3 + (slice(0, m),)), bw, o, dist), o,
+                    shp)
 
 
 def plane(shape, slope: float, bw: float, **opts) -> np.ndarray:
@@ -389,7 +417,8 @@ def plane(shape, slope: float, bw: float, **opts) -> np.ndarray:
         Bandwidth (-3 dB distance) in cycles/sample, > 0.
     **opts
         Shared options, see :data:`OPTIONS`: ``rolloff``, ``order``, ``precision``,
-        ``aspect``, ``extent``, ``aliased``, ``window``.
+        ``aspect``, ``extent``, ``aliased``, ``window``, ``spatial_bw`` (cycles/sample, > 0:
+        the spatial band of the module docstring; None: none).
 
     Returns
     -------
@@ -406,7 +435,7 @@ def _build2(func: str, shape, bw: float, dist, opts: Mapping[str, Any], symmetri
     shp = _shape(shape, 2)
     o = _options(func, opts, 2)
     _check_size(func, shp, o.dtype)
-    return _finish(_distance(shp, o, dist), bw, o, symmetric)
+    return _spatial(_finish(_distance(shp, o, dist), bw, o, symmetric), o, shp)
 
 
 def line2d(shape2, slope: float, bw: float, **opts) -> np.ndarray:
@@ -442,9 +471,10 @@ def _split2(value, a: int, b: int):
     return value
 
 
-def _fans(shape, slope1, slope2, bw, opts) -> tuple[np.ndarray, np.ndarray]:
+def _fans(shape, slope1, slope2, bw, opts) -> tuple[np.ndarray, np.ndarray, _Options]:
     """The dual-fan's two factors: the (t, v) fan shaped (Nt, 1, Nv, 1) and the (s, u) fan
-    shaped (1, Ns, 1, Nu), ready to broadcast."""
+    shaped (1, Ns, 1, Nu), ready to broadcast (without the spatial band, which the caller
+    applies once in 4D), and the checked 4D options."""
     nt, ns, nv, nu = _shape(shape, 4)
     o4 = _options("dualfan", opts, 4)  # validate all options with 4D semantics first
     _check_size("dualfan", (nt, ns, nv, nu), o4.dtype)
@@ -452,7 +482,7 @@ def _fans(shape, slope1, slope2, bw, opts) -> tuple[np.ndarray, np.ndarray]:
     bw = _bw("bw", bw)
 
     def sub(a: int, b: int) -> dict:
-        o = dict(opts)
+        o = {k: v for k, v in opts.items() if k != "spatial_bw"}
         for k in ("aspect", "extent"):
             if k in o:
                 o[k] = _split2(o[k], a, b)
@@ -460,7 +490,7 @@ def _fans(shape, slope1, slope2, bw, opts) -> tuple[np.ndarray, np.ndarray]:
 
     hsu = fan2d((ns, nu), m1, m2, bw, **sub(1, 3))
     htv = fan2d((nt, nv), m1, m2, bw, **sub(0, 2))
-    return htv[:, None, :, None], hsu[None, :, None, :]
+    return htv[:, None, :, None], hsu[None, :, None, :], o4
 
 
 def dualfan(shape, slope1: float, slope2: float, bw: float, **opts) -> np.ndarray:
@@ -473,8 +503,8 @@ def dualfan(shape, slope1: float, slope2: float, bw: float, **opts) -> np.ndarra
 
 
 def _dualfan(shape, slope1, slope2, bw, opts, half: bool = False) -> np.ndarray:
-    htv, hsu = _fans(shape, slope1, slope2, bw, opts)
-    return htv * (hsu[..., : hsu.shape[-1] // 2 + 1] if half else hsu)
+    htv, hsu, o4 = _fans(shape, slope1, slope2, bw, opts)
+    return _spatial(htv * (hsu[..., : hsu.shape[-1] // 2 + 1] if half else hsu), o4, _shape(shape, 4))
 
 
 def hypercone(shape, bw: float, method: str = "rotated", **opts) -> np.ndarray:
@@ -517,11 +547,11 @@ def hyperfan(
 def _hyperfan(shape, slope1, slope2, bw, hypercone_bw, hypercone_method, opts, half: bool = False) -> np.ndarray:
     bw = _bw("bw", bw)
     hbw = bw if hypercone_bw is None else _bw("hypercone_bw", hypercone_bw)
-    htv, hsu = _fans(shape, slope1, slope2, bw, opts)  # checks everything before the 4D build
-    h = _hypercone(shape, hbw, hypercone_method, opts, half)
+    htv, hsu, o4 = _fans(shape, slope1, slope2, bw, opts)  # checks everything before the 4D build
+    h = _hypercone(shape, hbw, hypercone_method, {k: v for k, v in opts.items() if k != "spatial_bw"}, half)
     h *= htv  # in place, broadcast: no 4D dual-fan array
     h *= hsu[..., : h.shape[-1]]
-    return h
+    return _spatial(h, o4, _shape(shape, 4))
 
 
 def gaussian(shape, bw: float, **opts) -> np.ndarray:
@@ -653,6 +683,8 @@ class Passband:
         out = [float(p["bw"])]
         if p.get("hypercone_bw") is not None:
             out.append(float(p["hypercone_bw"]))
+        if self.options.get("spatial_bw") is not None:
+            out.append(float(self.options["spatial_bw"]))
         return tuple(out)
 
     def to_dict(self) -> dict:
@@ -666,7 +698,10 @@ class Passband:
         return passband(kind, **d, **options)
 
     def describe(self) -> str:
-        p = ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in self.params.items())
+        """``kind(name=value, ...)``: the parameters, and the spatial band if any, to 4 digits."""
+        shown = {**self.params, **({"spatial_bw": self.options["spatial_bw"]}
+                                   if self.options.get("spatial_bw") is not None else {})}
+        p = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in shown.items())
         return f"{self.kind}({p})"
 
 

@@ -282,6 +282,9 @@ HALF_CASES = [
     ("gaussian", {"bw": 0.2}),
     ("dualfan", {"slope1": 0, "slope2": 1.4, "bw": 0.05}),
     ("hyperfan", {"slope1": 0, "slope2": 1, "bw": 0.1, "aliased": True, "extent": (2, 2, 1, 1)}),
+    ("hyperfan", {"slope1": -0.2, "slope2": 0.4, "bw": 0.05, "spatial_bw": 0.2}),
+    ("plane", {"slope": 0.3, "bw": 0.08, "spatial_bw": 0.15, "rolloff": "butter"}),
+    ("dualfan", {"slope1": 0, "slope2": 1, "bw": 0.06, "spatial_bw": 0.3, "aliased": True, "extent": (2, 2, 1, 1)}),
 ]
 
 
@@ -313,3 +316,71 @@ def test_half_spectrum_of_any_callable_and_its_memory():
     finally:
         tracemalloc.stop()
     assert half_peak < 0.65 * whole_peak
+
+
+# --------------------------------------------------------------------------- spatial band
+
+
+def spatial_oracle(shape, bs, rolloff="gaussian", order=3):
+    """The spatial factor point by point: the rolloff of Omega_v^2 + Omega_u^2 (FFT order)."""
+    nv, nu = shape[-2:]
+    fv, fu = np.fft.ifftshift(freq(nv)), np.fft.ifftshift(freq(nu))
+    s = np.empty((nv, nu))
+    for i, j in itertools.product(range(nv), range(nu)):
+        d2 = fv[i] ** 2 + fu[j] ** 2
+        if rolloff == "gaussian":
+            s[i, j] = math.exp(-d2 * LN_SQRT2 / bs**2)
+        else:
+            s[i, j] = math.sqrt(1 / (1 + (math.sqrt(d2) / bs) ** (2 * order)))
+    return s
+
+
+@pytest.mark.parametrize("rolloff", ["gaussian", "butter"])
+@pytest.mark.parametrize("kind, args", [
+    ("plane", dict(slope=0.7, bw=0.08)),
+    ("dualfan", dict(slope1=-0.5, slope2=1.2, bw=0.07)),
+    ("hypercone", dict(bw=0.1)),
+    ("hyperfan", dict(slope1=0, slope2=2, bw=0.05, hypercone_bw=0.09)),
+    ("gaussian", dict(bw=0.2)),
+])
+def test_spatial_band_multiplies_every_family(kind, args, rolloff):
+    shape, bs = (3, 4, 6, 5), 0.12
+    base = design.passband(kind, **args, rolloff=rolloff, precision="double")(shape)
+    banded = design.passband(kind, **args, rolloff=rolloff, precision="double", spatial_bw=bs)(shape)
+    np.testing.assert_allclose(banded, base * spatial_oracle(shape, bs, rolloff), atol=1e-12)
+
+
+def test_spatial_band_in_a_2d_slice_is_the_rolloff_of_omega_u():
+    bs = 0.1
+    fu = np.fft.ifftshift(freq(8))
+    su = np.exp(-(fu**2) * LN_SQRT2 / bs**2)
+    ref = design.fan2d((5, 8), -0.5, 1.2, 0.07, precision="double") * su[None, :]
+    np.testing.assert_allclose(design.fan2d((5, 8), -0.5, 1.2, 0.07, precision="double", spatial_bw=bs), ref, atol=1e-12)
+
+
+def test_spatial_band_is_minus_3db_at_spatial_bw_and_leaves_dc():
+    # a plane at slope 0: at (0, 0, Omega_v = 0.1, 0) the angular distance is 0, so H is the
+    # spatial factor alone: 1/sqrt(2) at radius spatial_bw
+    h = design.plane((4, 4, 10, 10), 0.0, 0.05, spatial_bw=0.1, precision="double")
+    assert h[0, 0, 1, 0] == pytest.approx(2**-0.5, rel=1e-12)
+    assert h[0, 0, 0, 0] == 1.0
+
+
+def test_spatial_band_none_is_the_toolbox_passband_bit_for_bit():
+    shape = (5, 5, 16, 16)
+    a = design.hyperfan(shape, 0, 1, 0.04)
+    b = design.hyperfan(shape, 0, 1, 0.04, spatial_bw=None)
+    assert np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("bad", [0, -0.1, float("nan"), "wide"])
+def test_spatial_band_refuses_bad_values(bad):
+    with pytest.raises((ParameterError, ParameterTypeError), match="spatial_bw"):
+        design.passband("hyperfan", slope1=0, slope2=1, bw=0.05, spatial_bw=bad)
+
+
+def test_spatial_band_round_trips_and_is_described():
+    pb = design.passband("hyperfan", slope1=-0.2, slope2=0.2, bw=0.05, spatial_bw=0.25)
+    assert design.Passband.from_dict(pb.to_dict()) == pb
+    assert "spatial_bw=0.25" in pb.describe()
+    assert 0.25 in pb.bandwidths
