@@ -19,6 +19,7 @@ import numpy as np
 
 from . import _checks
 from . import backends as _backends
+from . import boundary as _boundary
 from . import precision as _precision
 from .errors import ParameterError, ParameterTypeError
 from . import slice_fft as _slice_fft
@@ -27,6 +28,7 @@ from .backends import base as _base
 from .fir import Taps
 from .fir import design as _design_taps
 from .fir import kernel_support as _kernel_support
+from .progress import progress
 
 __all__ = ["render_slice", "convolve", "shift_sum", "Renderer", "plan_view", "MIN_WEIGHT", "VIEW_METHODS"]
 
@@ -65,6 +67,7 @@ def render_slice(
     storage: str = "single",
     taps_precision: str = "float32",
     return_info: bool = False,
+    boundary: str | None = "zero",
 ):
     """Filter one view of a light field: only the pixels of view ``(t0, s0)`` are computed.
 
@@ -125,6 +128,13 @@ def render_slice(
         this prices the accuracy, the time is that of float32 taps.
     return_info : bool
         Also return a dict: the method run and why, and both estimates (:func:`plan_view`).
+    boundary : {"zero", "reflect", "slope"} or None
+        Angular boundary treatment (:mod:`gpulf.boundary`): ``"zero"`` (default) sums the
+        in-grid taps as they are; the others fold the taps onto in-grid views first (the
+        ``slope`` of the passband, or of the one the taps' ``meta`` records); None:
+        :data:`gpulf.boundary.DEFAULT`, as :func:`gpulf.filter` uses. The spatial method
+        only: ``method="fft"`` refuses a treatment other than ``"zero"``, and ``auto`` then
+        runs ``spatial``.
 
     Returns
     -------
@@ -135,7 +145,8 @@ def render_slice(
     r = Renderer(lf, weight, backend=backend, device=device, precision=precision, storage=storage, engine=engine,
                  taps_precision=taps_precision, upload=False)
     return r.render_slice(filter, view, method=method, keep=keep, support=support, clamp=clamp,
-                          min_weight=min_weight, return_weight=return_weight, return_info=return_info)
+                          min_weight=min_weight, return_weight=return_weight, return_info=return_info,
+                          boundary=boundary)
 
 
 def convolve(
@@ -151,12 +162,14 @@ def convolve(
     precision: str = "single",
     storage: str = "single",
     taps_precision: str = "float32",
+    boundary: str | None = "zero",
 ):
     """Filter a whole light field by the gather convolution: every view of
     :func:`render_slice` with taps, computed in chunks of views (progress shown on a
     terminal); a memory-mapped input is read band by band (:mod:`gpulf.stream`).
 
-    Parameters are those of :func:`render_slice` without ``view``.
+    Parameters are those of :func:`render_slice` without ``view``. With a ``boundary`` that
+    folds taps, each view is its own launch with its own folded taps.
 
     Returns
     -------
@@ -165,7 +178,7 @@ def convolve(
     """
     r = Renderer(lf, weight, backend=backend, device=device, precision=precision, storage=storage,
                  taps_precision=taps_precision, upload=False)
-    return r.convolve(taps, clamp=clamp, min_weight=min_weight, return_weight=return_weight)
+    return r.convolve(taps, clamp=clamp, min_weight=min_weight, return_weight=return_weight, boundary=boundary)
 
 
 def shift_sum(
@@ -353,7 +366,8 @@ class Renderer:
 
     def render_slice(self, filter: Any, view: tuple[int, int] | None = None, *, method: str = "auto",
                      keep: float | int | None = None, support: Any = None, clamp: bool = True,
-                     min_weight: float = MIN_WEIGHT, return_weight: bool = False, return_info: bool = False):
+                     min_weight: float = MIN_WEIGHT, return_weight: bool = False, return_info: bool = False,
+                     boundary: str | None = "zero"):
         """One view, as :func:`render_slice`."""
         method = _checks.choice("method", method, VIEW_METHODS)
         if not isinstance(filter, Taps) and not callable(filter):
@@ -361,9 +375,13 @@ class Renderer:
                 f"filter must be gpulf.fir.Taps or a callable shape -> H (a Passband), got {type(filter).__name__}")
         keep = _check_keep(keep)
         _checks.boolean("return_info", return_info)
+        b = _boundary.resolve(boundary, filter)
+        if b.extends and method == "fft":
+            raise ParameterError(f"boundary={b.mode!r} folds the spatial method's taps; method='fft' (the exact "
+                                 "slice) computes boundary='zero' only: use method='spatial' or boundary='zero'")
         info = None
-        if method == "auto" and isinstance(filter, Taps):
-            method = "spatial"  # taps are a spatial filter: the backend's kernels run them
+        if method == "auto" and (isinstance(filter, Taps) or b.extends):
+            method = "spatial"  # taps are a spatial filter; a folding boundary is the spatial method's
         if method == "auto" or return_info:
             info = self.plan(filter, view, keep=keep, support=support)
             if method == "auto":
@@ -377,17 +395,32 @@ class Renderer:
             res = self._slice_fft().render(filter, view, support=support, clamp=clamp, min_weight=min_weight,
                                            return_weight=return_weight)
         else:
-            out, wout = self._run(self._spatial_taps(filter, keep, support), view, True, clamp, min_weight,
-                                  return_weight)
+            taps = self._spatial_taps(filter, keep, support)
+            if b.extends:  # angular boundary (gpulf.boundary)
+                taps = _boundary.fold_view(taps, self.shape, view, b)
+            out, wout = self._run(taps, view, True, clamp, min_weight, return_weight)
             res = _finish(out[0], None if wout is None else wout[0], self._was_4d, return_weight)
         if not return_info:
             return res
         return (*res, info) if isinstance(res, tuple) else (res, info)
 
-    def convolve(self, taps: Taps, *, clamp: bool = True, min_weight: float = MIN_WEIGHT, return_weight: bool = False):
+    def convolve(self, taps: Taps, *, clamp: bool = True, min_weight: float = MIN_WEIGHT, return_weight: bool = False,
+                 boundary: str | None = "zero"):
         """Every view, as :func:`convolve`."""
         nt, ns, nv, nu, nc = self.shape
-        out, wout = self._run(taps, None, False, clamp, min_weight, return_weight)
+        b = _boundary.resolve(boundary, taps)
+        if b.extends:  # angular boundary (gpulf.boundary): every view with its own folded taps
+            out = np.empty((nt * ns, nv, nu, nc), self._dtype)
+            wout = np.empty((nt * ns, nv, nu), self._dtype) if return_weight else None
+            for i in progress(range(nt * ns), total=nt * ns, desc=f"convolve ({self.backend.name})", unit="view"):
+                view = divmod(i, ns)
+                o, wo = self._run(_boundary.fold(taps, view, (nt, ns), b), view, True, clamp, min_weight,
+                                  return_weight)
+                out[i] = o[0]
+                if wout is not None:
+                    wout[i] = wo[0]
+        else:
+            out, wout = self._run(taps, None, False, clamp, min_weight, return_weight)
         out = out.reshape(nt, ns, nv, nu, nc)
         wout = None if wout is None else wout.reshape(nt, ns, nv, nu)
         return _finish(out, wout, self._was_4d, return_weight)
