@@ -109,7 +109,8 @@ def pad_for(support: Sequence[int], grid: Sequence[int], boundary: Boundary) -> 
     farther; 0 for ``"zero"``). ``mv, mu``: pixels, the largest displacement of a mirrored
     view (``"slope"``: ``ceil(|mc| (2 p - 1))``), so that an extended view keeps the scene
     points its displacement brings in from inside the source view, as the folded taps of
-    the spatial kernels read them.
+    the spatial kernels read them; at most the kernel's half support in v, u (no output
+    pixel reads farther).
     """
     K = _checks.shape("support", support, 4)
     nt, ns = _checks.shape("grid", grid, 2)
@@ -117,10 +118,12 @@ def pad_for(support: Sequence[int], grid: Sequence[int], boundary: Boundary) -> 
         return (0, 0, 0, 0)
     pt, ps = min(K[0] // 2, nt - 1), min(K[1] // 2, ns - 1)
 
-    def margin(p: int) -> int:
-        return int(math.ceil(abs(boundary.slope) * (2 * p - 1) - 1e-9)) if boundary.mode == "slope" and p else 0
+    def margin(p: int, k: int) -> int:
+        if boundary.mode != "slope" or not p:
+            return 0
+        return min(k // 2, int(math.ceil(abs(boundary.slope) * (2 * p - 1) - 1e-9)))
 
-    return pt, ps, margin(pt), margin(ps)
+    return pt, ps, margin(pt, K[2]), margin(ps, K[3])
 
 
 def _mirror(te: np.ndarray, n: int) -> np.ndarray:
@@ -327,25 +330,33 @@ def self_weights(taps: Taps, grid: Sequence[int], boundary: Boundary) -> np.ndar
     """Weight with which each output view's folded taps read the output sample itself
     (offset 0), ``(Nt, Ns)`` float64: the diagonal of the filter before normalisation, which
     SURE's trace needs (:mod:`gpulf.tune`). The same for every pixel of a view: a tap at
-    offset 0 is never out of bounds."""
+    offset 0 is never out of bounds.
+
+    A tap folds onto offset 0 of view ``(t0, s0)`` only from the (at most three) angular
+    offsets whose mirror is ``t0`` (``0``, ``-1 - 2 t0``, ``2 Nt - 1 - 2 t0``; likewise in
+    ``s``) and the spatial offsets that cancel the displacement's bilinear shifts, so each
+    view sums a few kernel values instead of folding every tap.
+    """
     if not isinstance(taps, Taps):
         raise ParameterTypeError(f"taps must be gpulf.fir.Taps, got {type(taps).__name__}")
     nt, ns = _checks.shape("grid", grid, 2)
-    off = taps.offsets.astype(np.int64)
-    # only taps that can fold onto offset 0: spatial offsets within the largest displacement
-    reach = int(math.ceil(abs(boundary.slope) * 2 * max(nt, ns))) + 1 if boundary.mode == "slope" else 0
-    near = (np.abs(off[:, 2]) <= reach) & (np.abs(off[:, 3]) <= reach)
+    g, origin = taps.to_dense()
     out = np.zeros((nt, ns))
-    if not near.any():
-        return out
-    off, w = off[near], taps.weights[near]
-    if not boundary.extends:
-        zero = ~off.any(axis=1)
-        out[:] = float(w[zero].sum(dtype=np.float64))
-        return out
+
+    def sources(t0: int, n: int) -> list[tuple[int, int, float]]:
+        """(angular offset, spatial offset, coefficient) of every term landing on ``t0``."""
+        dts = np.array(sorted({0, -1 - 2 * t0, 2 * n - 1 - 2 * t0} if boundary.extends else {0}))
+        src, shift, coef = _axis_terms(t0 + dts, n, boundary)
+        return [(int(d), -int(shift[i, j]), float(coef[i, j]))
+                for i, d in enumerate(dts) for j in range(2) if src[i, j] == t0 and coef[i, j] != 0]
+
+    def at(d: tuple[int, int, int, int]) -> float:
+        idx = tuple(o + x for o, x in zip(origin, d))
+        return float(g[idx]) if all(0 <= i < n for i, n in zip(idx, g.shape)) else 0.0
+
+    rows = [sources(t0, nt) for t0 in range(nt)]
+    cols = [sources(s0, ns) for s0 in range(ns)]
     for t0 in range(nt):
         for s0 in range(ns):
-            o, ww = _fold_arrays(off, w, (t0, s0), (nt, ns), boundary)
-            zero = ~o.any(axis=1)
-            out[t0, s0] = float(ww[zero].sum())
+            out[t0, s0] = sum(ct * cs * at((dt, ds, dv, du)) for dt, dv, ct in rows[t0] for ds, du, cs in cols[s0])
     return out

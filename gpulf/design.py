@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -54,6 +54,7 @@ __all__ = [
     "hypercone",
     "hyperfan",
     "gaussian",
+    "spatial_band",
     "combine",
     "selectivity",
     "frequency_axis",
@@ -302,6 +303,14 @@ def _finish_half(shape: tuple[int, ...], d2: np.ndarray, bw: float, opts: _Optio
     return h
 
 
+def _spatial_factor(shape: Sequence[int], aspect: Sequence[float], opts: _Options) -> np.ndarray:
+    """The rolloff of the squared spatial radius over ``shape`` (1 or 2 spatial axes), FFT order."""
+    dt = opts.dtype
+    axes = [np.fft.ifftshift(frequency_axis(n, dt)) * dt(a) for n, a in zip(shape, aspect)]
+    d2 = sum(a * a for a in _broadcast(axes))
+    return _rolloff(np.array(d2, dtype=dt), opts.spatial_bw, opts)
+
+
 def _spatial(h: np.ndarray, opts: _Options, shape: tuple[int, ...]) -> np.ndarray:
     """Multiply ``h`` in place by the spatial band of ``opts.spatial_bw`` (no-op for None).
 
@@ -311,12 +320,24 @@ def _spatial(h: np.ndarray, opts: _Options, shape: tuple[int, ...]) -> np.ndarra
     """
     if opts.spatial_bw is None:
         return h
-    dt = opts.dtype
     spatial = range(h.ndim - 2, h.ndim) if h.ndim == 4 else (h.ndim - 1,)
-    axes = [np.fft.ifftshift(frequency_axis(shape[i], dt))[: h.shape[i]] * dt(opts.aspect[i]) for i in spatial]
-    d2 = sum(a * a for a in _broadcast(axes))
-    h *= _rolloff(np.array(d2, dtype=dt), opts.spatial_bw, opts)
+    h *= _spatial_factor([shape[i] for i in spatial], [opts.aspect[i] for i in spatial], opts)[..., : h.shape[-1]]
     return h
+
+
+def spatial_band(shape, spatial_bw: float, **opts) -> np.ndarray:
+    """The spatial band alone: the rolloff of ``|Omega|^2`` over 1 or 2 spatial axes.
+
+    ``shape`` is ``(Nu,)`` or ``(Nv, Nu)``; options as for :func:`plane` (``aspect`` with one
+    entry per axis given). Every passband built with ``spatial_bw`` is its
+    ``spatial_bw=None`` self times this (broadcast over t, s). Returns FFT order.
+    """
+    n = 1 if isinstance(shape, (int, np.integer)) else len(shape)
+    if n not in (1, 2):
+        raise ParameterError(f"spatial_band(): shape must have 1 or 2 entries (v, u), got {shape!r}")
+    shp = _checks.shape("shape", shape, n)
+    o = _options("spatial_band", {**opts, "spatial_bw": _bw("spatial_bw", spatial_bw)}, n)
+    return _spatial_factor(shp, o.aspect, o)
 
 
 # --- squared distances (broadcast coordinates P = (t, s, v, u) or (s, u)) -----------------

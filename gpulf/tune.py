@@ -64,17 +64,19 @@ from typing import Any
 import numpy as np
 import scipy.fft as sfft
 
-from . import _checks, design, noise
+from . import _checks, design, fir, noise
 from .errors import ParameterError, ParameterTypeError
 from .noise import NoiseModel, Spectrum
 
 __all__ = [
     "FAMILIES",
+    "bandwidth_floor",
     "SlopeEstimate",
     "TuneResult",
     "estimate_sigma",
     "estimate_slopes",
     "sure",
+    "sure_applied",
     "auto",
     "oracle",
 ]
@@ -88,8 +90,18 @@ FAMILIES: dict[str, tuple[str, ...]] = {
     "gaussian": ("bw",),
 }
 
-#: Default bandwidth search range, cycles/sample (-3 dB distance).
+#: Default bandwidth search range, cycles/sample (-3 dB distance). The lower end is the
+#: floor :func:`bandwidth_floor` unless a ``bw_range`` is given.
 BW_RANGE = (0.002, 0.32)
+#: Default search range of the spatial band, cycles/sample: from a strong blur to about no
+#: band (-3 dB beyond the Nyquist radius along an axis).
+SPATIAL_RANGE = (0.02, 0.64)
+#: The slopes are searched within the estimated range widened on each side by
+#: ``max(fraction x its width, pixels per view step)``.
+SLOPE_MARGIN = (0.25, 0.25)
+#: Least ``slope2 - slope1`` of a tuned fan (pixels per view step) unless degenerate shapes
+#: are allowed: a narrower fan is a plane, which the plane family covers.
+MIN_FAN = 0.1
 
 _AXES = (0, 1, 2, 3)
 _KERNEL_BINS = 0.6  # std, in angular bins, of a Hann-windowed plane's main lobe (power)
@@ -410,26 +422,33 @@ class _Objective:
 
     # factors -------------------------------------------------------------------------
 
-    def factor(self, kind: str, params: tuple, pair: str) -> np.ndarray:
+    def factor(self, kind: str | None, params: tuple, pair: str, spatial_bw: float | None = None) -> np.ndarray:
         """The (t, v) or (s, u) factor of a separable passband, reduced and flattened.
 
         ``design.dualfan`` is by definition ``fan2d(t, v) x fan2d(s, u)``; ``design.plane``
         with the Gaussian rolloff is ``line2d(t, v) x line2d(s, u)`` (``exp`` of a sum, and
         the symmetrisation of a product of two nonnegative factors is the product of their
         symmetrisations); ``design.gaussian`` likewise, built on a shape whose other pair
-        of axes has length 1. Square grids with square views share one factor.
+        of axes has length 1. The spatial band with the Gaussian rolloff is
+        ``spatial_band(v) x spatial_band(u)`` (``exp`` of a sum again), so each factor takes
+        its axis' share; ``kind=None`` is that share alone. Square grids with square views
+        share one factor.
         """
         nt, ns, nv, nu = self.shape
         na, nx, keep = (nt, nv, self.nvh) if pair == "tv" else (ns, nu, self.nuh)
-        key = (kind, params, na, nx, keep)
+        key = (kind, params, spatial_bw, na, nx, keep)
         f = self._factor_cache.get(key)
         if f is None:
             if kind == "dualfan":
                 full = design.fan2d((na, nx), *params, precision="double")
             elif kind == "plane":
                 full = design.line2d((na, nx), *params, precision="double")
-            else:
+            elif kind == "gaussian":
                 full = design.gaussian((na, 1, nx, 1), *params, precision="double")[:, 0, :, 0]
+            else:
+                full = np.ones((na, nx))
+            if spatial_bw is not None:
+                full = full * design.spatial_band((nx,), spatial_bw, precision="double")[None, :]
             f = np.ascontiguousarray(full[:, :keep]).ravel()
             self._factor_cache[key] = f
         return f
@@ -573,6 +592,35 @@ def sure(lf: Any, H: np.ndarray, sigma: Any) -> float:
     return total / (N * x.shape[-1])
 
 
+def sure_applied(lf: Any, passband: design.Passband, sigma: Any, boundary: str | None = None) -> float:
+    """Stein's unbiased estimate of the per-sample MSE of ``gpulf.filter(lf, passband,
+    boundary=boundary, clamp=False)``: the filter gpulf applies, with its angular boundary
+    treatment (:mod:`gpulf.boundary`; None: the default), not the circular one :func:`sure`
+    scores.
+
+    Parameters
+    ----------
+    lf : LightField or array_like, shape (Nt, Ns, Nv, Nu[, C])
+        The noisy light field.
+    passband : gpulf.design.Passband
+    sigma : NoiseModel, float or per-channel sequence
+        Noise standard deviation (root-mean-square level for a Poisson-Gaussian model).
+    boundary : {None, "slope", "reflect", "zero"}
+
+    Returns
+    -------
+    float
+        Predicted mean squared error per sample of the whole 4D light field, all channels.
+        One filtering pass (frequency method) and the filter's diagonal, from the kernel's
+        folded self weights (:func:`gpulf.boundary.self_weights`).
+    """
+    if not isinstance(passband, design.Passband):
+        raise ParameterTypeError(f"passband must be a gpulf.design.Passband, got {type(passband).__name__}")
+    x = _prepare(lf)
+    var = _variances(sigma, x.shape[-1])
+    return _applied_total(x, passband, boundary, var) / x.size
+
+
 # --- the search --------------------------------------------------------------------------
 
 
@@ -589,9 +637,9 @@ class TuneResult:
         The chosen parameters (slopes in pixels per view step, bandwidths in cycles/sample).
     predicted_mse : float
         Mean squared error per sample of the whole 4D light field (all views and channels)
-        after ``filter_fft(lf, H, clamp=False)``: SURE for :func:`auto`, the true error
-        against the clean light field for :func:`oracle`. Clamping to [0, 1] can only lower
-        it when the clean light field lies in [0, 1].
+        after the filter tuned for (``boundary``; unclamped): SURE for :func:`auto`, the true
+        error against the clean light field for :func:`oracle`. Clamping to [0, 1] can only
+        lower it when the clean light field lies in [0, 1].
     sigma : tuple of float
         Noise level per channel used (root-mean-square for a Poisson-Gaussian model).
     objective : {"sure", "true"}
@@ -605,6 +653,12 @@ class TuneResult:
         The slope estimate that placed the grid (None when ``slopes`` was given).
     timings : dict
         Seconds per stage.
+    on_bound : dict
+        Parameters that ended on a bound of their search, ``{name: "lower 0.026"}``: the best
+        value may lie beyond it (widen ``bw_range``, ``spatial_range`` or the slope range, or
+        allow degenerate shapes) or the family does not fit the data there.
+    boundary : str
+        What the parameters were tuned for (:data:`BOUNDARIES`).
     """
 
     family: str
@@ -618,6 +672,8 @@ class TuneResult:
     noise: NoiseModel | None = None
     slopes: SlopeEstimate | None = None
     timings: dict = field(default_factory=dict)
+    on_bound: dict = field(default_factory=dict)
+    boundary: str = "default"
 
     @property
     def predicted_psnr(self) -> float:
@@ -632,7 +688,9 @@ class TuneResult:
             "params": dict(self.params),
             "predicted_mse": self.predicted_mse,
             "predicted_psnr": self.predicted_psnr,
-            "predicted_for": "whole 4D light field, all channels, clamp=False",
+            "predicted_for": "whole 4D light field, all channels, clamp=False, "
+                             + ("filter_fft (circular)" if self.boundary == "circular" else
+                                f"gpulf.filter boundary={self.boundary}"),
             "sigma": list(self.sigma),
             "objective": self.objective,
             "time_s": self.time_s,
@@ -640,6 +698,8 @@ class TuneResult:
             "noise": None if self.noise is None else self.noise.to_dict(),
             "slopes": None if self.slopes is None else self.slopes.to_dict(),
             "timings": dict(self.timings),
+            "on_bound": dict(self.on_bound),
+            "boundary": self.boundary,
         }
 
 
@@ -663,6 +723,13 @@ class _Space:
     tol: np.ndarray  # the compass stops once every step is at most this
     unit: float  # bandwidth lattice spacing (ln units)
     bw_points: int  # coarse-grid bandwidths, about a factor 2 apart
+    min_fan: float = 0.0  # least slope2 - slope1 of a fan (0: a plane-thin fan is allowed)
+
+    def valid(self, q: np.ndarray) -> bool:
+        """Whether ``q`` is a shape the search may return (fans at least ``min_fan`` wide)."""
+        if self.min_fan <= 0 or "slope2" not in self.names:
+            return True
+        return abs(q[self.names.index("slope2")] - q[self.names.index("slope1")]) >= self.min_fan - 1e-9
 
     def value(self, i: int, v: float) -> float:
         """Coordinate ``i`` at internal value ``v`` as a passband parameter."""
@@ -680,54 +747,82 @@ class _Space:
         return out
 
 
-def _scorer(obj: _Objective, space: _Space, exact: bool = False) -> Callable[[list[np.ndarray]], np.ndarray]:
-    """Score a list of internal-coordinate vectors: total squared error of each."""
-    family = space.family
+def _separable(family: str, p: dict) -> tuple[float | None, tuple | None]:
+    """A candidate's hypercone bandwidth (or None) and its separable factor
+    ``(kind, params, spatial_bw)`` (or None: no separable factor)."""
+    bs = p.get("spatial_bw")
+    if family == "hypercone":
+        return p["bw"], (None if bs is None else (None, (), bs))
+    if family == "hyperfan":
+        return p["hypercone_bw"], ("dualfan", (p["slope1"], p["slope2"], p["bw"]), bs)
+    if family == "dualfan":
+        return None, ("dualfan", (p["slope1"], p["slope2"], p["bw"]), bs)
+    if family == "plane":
+        return None, ("plane", (p["slope"], p["bw"]), bs)
+    return None, ("gaussian", (p["bw"],), bs)
 
-    def score(qs: list[np.ndarray]) -> np.ndarray:
-        groups: dict[Any, list[int]] = {}
-        factors: list[tuple | None] = []
-        for i, q in enumerate(qs):
-            p = space.params(q)
-            if family == "hypercone":
-                hc, sep = p["bw"], None
-            elif family == "hyperfan":
-                hc, sep = p["hypercone_bw"], ("dualfan", (p["slope1"], p["slope2"], p["bw"]))
-            elif family == "dualfan":
-                hc, sep = None, ("dualfan", (p["slope1"], p["slope2"], p["bw"]))
-            elif family == "plane":
-                hc, sep = None, ("plane", (p["slope"], p["bw"]))
-            else:
-                hc, sep = None, ("gaussian", (p["bw"],))
-            groups.setdefault(hc, []).append(i)
-            factors.append(sep)
-        out = np.empty(len(qs))
-        for hc, idx in groups.items():
-            if factors[idx[0]] is None:
-                out[idx] = obj.totals(hc, None, None, exact)[0]
-                obj.evaluations += len(idx) - 1
-                continue
-            ftv = np.stack([obj.factor(*factors[i], "tv") for i in idx])
-            fsu = np.stack([obj.factor(*factors[i], "su") for i in idx])
-            out[idx] = obj.totals(hc, ftv, fsu, exact)
+
+def _totals(obj: _Objective, family: str, plist: list[dict], exact: bool = False) -> np.ndarray:
+    """Total squared error of each candidate (parameter dicts) on the reduced spectrum."""
+    groups: dict[Any, list[int]] = {}
+    factors: list[tuple | None] = []
+    for i, p in enumerate(plist):
+        hc, sep = _separable(family, p)
+        groups.setdefault(hc, []).append(i)
+        factors.append(sep)
+    out = np.empty(len(plist))
+    for hc, idx in groups.items():
+        if factors[idx[0]] is None:
+            out[idx] = obj.totals(hc, None, None, exact)[0]
+            obj.evaluations += len(idx) - 1
+            continue
+        ftv = np.stack([obj.factor(*factors[i][:2], "tv", factors[i][2]) for i in idx])
+        fsu = np.stack([obj.factor(*factors[i][:2], "su", factors[i][2]) for i in idx])
+        out[idx] = obj.totals(hc, ftv, fsu, exact)
+    return out
+
+
+def _scorer(obj: _Objective, space: _Space, exact: bool = False) -> Callable[[list[np.ndarray]], np.ndarray]:
+    """Score a list of internal-coordinate vectors: total squared error of each (inf for a
+    degenerate candidate, :meth:`_Space.valid`)."""
+    return _guarded(space, lambda qs: _totals(obj, space.family, [space.params(q) for q in qs], exact))
+
+
+def _guarded(space: _Space, score: Callable[[list[np.ndarray]], np.ndarray]) -> Callable[[list[np.ndarray]], np.ndarray]:
+    def run(qs: list[np.ndarray]) -> np.ndarray:
+        out = np.full(len(qs), np.inf)
+        ok = [i for i, q in enumerate(qs) if space.valid(q)]
+        if ok:
+            out[ok] = score([qs[i] for i in ok])
         return out
 
-    return score
+    return run
 
 
-def _space(family: str, slopes: tuple[float, float], bw_range: tuple[float, float], slope_limit: float) -> _Space:
+def _space(family: str, slopes: tuple[float, float], bw_range: tuple[float, float], slope_limit: float,
+           spatial_range: tuple[float, float] | None = None, min_fan: float = 0.0) -> _Space:
+    """The search space: slopes within the estimated range plus :data:`SLOPE_MARGIN`,
+    bandwidths in ``bw_range``, the spatial band (when ``spatial_range``) in its own range."""
     lo, hi = slopes
     width = max(hi - lo, 0.2)
-    smin, smax = max(lo - 1.5 * width, -slope_limit), min(hi + 1.5 * width, slope_limit)
+    margin = max(SLOPE_MARGIN[0] * (hi - lo), SLOPE_MARGIN[1])
+    smin, smax = max(lo - margin, -slope_limit), min(hi + margin, slope_limit)
     lb, ub = math.log(bw_range[0]), math.log(bw_range[1])
     points = max(3, round((ub - lb) / math.log(2.0)) + 1)
     unit = (ub - lb) / ((points - 1) * _LATTICE)
-    names = FAMILIES[family]
-    lower = np.array([lb if "bw" in n else smin for n in names])
-    upper = np.array([ub if "bw" in n else smax for n in names])
+    names = FAMILIES[family] + (("spatial_bw",) if spatial_range is not None else ())
+
+    def bounds(n: str) -> tuple[float, float]:
+        if n == "spatial_bw":
+            return math.log(spatial_range[0]), math.log(spatial_range[1])
+        return (lb, ub) if "bw" in n else (smin, smax)
+
+    lower = np.array([bounds(n)[0] for n in names])
+    upper = np.array([bounds(n)[1] for n in names])
     steps = np.array([_LATTICE / 2 * unit if "bw" in n else width / 6 for n in names])
     tol = np.array([unit / 2 if "bw" in n else 0.005 for n in names])
-    return _Space(family, names, lower, upper, steps, tol, unit, points)
+    fan = min_fan if "slope2" in names else 0.0
+    return _Space(family, names, lower, upper, steps, tol, unit, points, min(fan, smax - smin))
 
 
 def _grid(space: _Space, slopes: tuple[float, float], bw_range: tuple[float, float], exhaustive: bool):
@@ -737,6 +832,17 @@ def _grid(space: _Space, slopes: tuple[float, float], bw_range: tuple[float, flo
     hyperfan's two bandwidths (the toolbox default); the exhaustive grid, for the oracle,
     takes every combination.
     """
+    base = _base_grid(space, slopes, bw_range, exhaustive)
+    if "spatial_bw" not in space.names:
+        return base
+    i = space.names.index("spatial_bw")
+    ls = space.lower[i] + np.arange(int((space.upper[i] - space.lower[i]) / (space.unit * _LATTICE) + 1e-9) + 1) \
+        * space.unit * _LATTICE
+    return [(np.append(q, b), ix + (k,)) for (q, ix), (k, b) in itertools.product(base, enumerate(ls))]
+
+
+def _base_grid(space: _Space, slopes: tuple[float, float], bw_range: tuple[float, float], exhaustive: bool):
+    """:func:`_grid` without the spatial band."""
     fam = space.family
     lb = math.log(bw_range[0])
     if fam in ("hypercone", "gaussian"):
@@ -750,6 +856,8 @@ def _grid(space: _Space, slopes: tuple[float, float], bw_range: tuple[float, flo
         return [(np.array([m, b]), (i, k)) for (i, m), (k, b) in itertools.product(enumerate(ms), enumerate(lbw))]
     out = []
     for (i, j), (k, b) in itertools.product(itertools.combinations_with_replacement(range(n), 2), enumerate(lbw)):
+        if abs(ms[j] - ms[i]) < space.min_fan - 1e-9:
+            continue  # degenerate: narrower than a fan may be
         if fam == "dualfan":
             out.append((np.array([ms[i], ms[j], b]), (i, j, k)))
         elif exhaustive:
@@ -874,12 +982,9 @@ def _fix(space: _Space, grid: list, fixed: dict) -> tuple[_Space, list]:
     seen: dict[tuple, tuple] = {}
     for q, ix in grid:
         q = q.copy()
-        ix = list(ix)
         for i in pin:
             q[i] = lower[i]
-            if i < len(ix):
-                ix[i] = 0
-        seen.setdefault(tuple(ix), (q, tuple(ix)))
+        seen.setdefault(tuple(q), (q, ix))  # the first grid index of each distinct candidate
     return space, list(seen.values())
 
 
@@ -889,7 +994,7 @@ def _check_fixed(family: str, fixed: Any, slope_limit: float) -> dict:
         return {}
     if not isinstance(fixed, dict):
         raise ParameterTypeError(f"fixed must be a dict of parameter values, got {type(fixed).__name__}")
-    names = FAMILIES[family]
+    names = FAMILIES[family] + ("spatial_bw",)
     bad = [k for k in fixed if k not in names]
     if bad:
         raise ParameterTypeError(f"fixed: {', '.join(map(repr, bad))} not parameters of {family}; they are {', '.join(names)}")
@@ -899,57 +1004,211 @@ def _check_fixed(family: str, fixed: Any, slope_limit: float) -> dict:
             out[k] = _checks.number(f"fixed[{k!r}]", v, lo=0, lo_open=True)
         else:
             out[k] = _checks.number(f"fixed[{k!r}]", v, lo=-slope_limit, hi=slope_limit)
-    if len(out) == len(names):
+    if len(set(out) - {"spatial_bw"}) == len(FAMILIES[family]):
         raise ParameterError(f"fixed holds every parameter of {family}: nothing left to tune")
     return out
 
 
-def _search(obj: _Objective, family: str, rng: tuple[float, float], bw_range, slope_limit: float,
-            exhaustive: bool, max_evals: int, starts: int, fixed: dict | None = None) -> tuple[dict, float]:
-    """Coarse grid, then a compass search from each of the ``starts`` best grid minima."""
-    space = _space(family, rng, bw_range, slope_limit)
-    space, grid = _fix(space, _grid(space, rng, bw_range, exhaustive), fixed or {})
+def bandwidth_floor(grid: Sequence[int]) -> float:
+    """Smallest bandwidth the tuner considers by default on a ``(Nt, Ns)`` grid, cycles/sample:
+    half the angular frequency spacing of the kernel's design, ``0.5 / (2 max(Nt, Ns) - 1)``.
+    A narrower passband is not resolved by the ``2 N - 1`` views the kernel spans: its
+    sampled response passes only the exact planes of the design grid (a degenerate shape)."""
+    nt, ns = _checks.shape("grid", grid, 2)
+    return 0.5 / (2 * max(nt, ns) - 1)
+
+
+def _search(obj: _Objective, space: _Space, rng: tuple[float, float], bw_range, exhaustive: bool, max_evals: int,
+            starts: int, fixed: dict) -> tuple[_Space, np.ndarray, float]:
+    """Coarse grid, then a compass search from each of the ``starts`` best grid minima.
+
+    Returns the space (the spatial band dropped when no band beats its widest), the best
+    internal coordinates and their total (search precision)."""
+    space, grid = _fix(space, _grid(space, rng, bw_range, exhaustive), fixed)
     score = _scorer(obj, space)
     cands = [q for q, _ in grid]
     vals = score(cands)
     best_q, best_f = None, math.inf
     nslopes = sum("slope" in n for n in space.names)
     for j in _starts([ix for _, ix in grid], vals, nslopes, starts):
+        if not math.isfinite(vals[j]):
+            continue
         q, f = _compass(score, space, cands[j], float(vals[j]), max_evals)
         if f < best_f:
             best_q, best_f = q, f
     if best_q is None:
         raise ParameterError(
-            f"SURE is not finite for any {family} candidate (grid of {len(cands)}): the light field's "
+            f"SURE is not finite for any {space.family} candidate (grid of {len(cands)}): the light field's "
             "values or the noise level are out of the range the tuning can score"
         )
-    return space.params(best_q), float(_scorer(obj, space, exact=True)([best_q])[0])
+    if "spatial_bw" in space.names and "spatial_bw" not in fixed:
+        i = space.names.index("spatial_bw")
+        if best_q[i] >= space.upper[i] - space.tol[i]:  # the widest band: try none at all
+            off = _drop(space, i)
+            q_off = np.delete(best_q, i)
+            f_off = float(_scorer(obj, off)([q_off])[0])
+            if f_off <= best_f:
+                return off, q_off, f_off
+    return space, best_q, best_f
 
 
-def _check_common(family, bw_range, slope_limit, search, hypercone_method, max_evaluations, starts):
+def _drop(space: _Space, i: int) -> _Space:
+    """``space`` without coordinate ``i``."""
+    return replace(space, names=space.names[:i] + space.names[i + 1:], lower=np.delete(space.lower, i),
+                   upper=np.delete(space.upper, i), steps=np.delete(space.steps, i), tol=np.delete(space.tol, i))
+
+
+def _on_bound(space: _Space, q: np.ndarray) -> dict:
+    """Parameters that ended on a bound of their search: ``{name: "lower 0.026"}`` (fixed ones
+    are not searched and never listed)."""
+    out = {}
+    for i, n in enumerate(space.names):
+        if space.lower[i] == space.upper[i]:
+            continue
+        for side, b in (("lower", space.lower[i]), ("upper", space.upper[i])):
+            if abs(q[i] - b) <= space.tol[i]:
+                v = math.exp(b) if "bw" in n else b
+                out[n] = f"{side} {_round_value(n, v):g}"
+    return out
+
+
+def _round_value(name: str, v: float) -> float:
+    """A parameter as reported and used: slopes to 3 decimals, bandwidths to 3 significant
+    digits (the search resolves neither finer)."""
+    if "bw" in name:
+        return float(f"{v:.3g}")
+    r = round(float(v), 3)
+    return 0.0 if r == 0 else r
+
+
+def _rounded(params: dict) -> dict:
+    return {k: _round_value(k, v) for k, v in params.items()}
+
+
+def _applied_total(x: np.ndarray, pb: design.Passband, bnd: Any, var: np.ndarray | None = None,
+                   clean: np.ndarray | None = None) -> float:
+    """Total squared error over every sample and channel of the filter gpulf applies,
+    ``gpulf.filter(x, pb, boundary=bnd)`` (frequency method, unclamped): against ``clean``,
+    or its SURE estimate for noise of per-channel mean variances ``var``.
+
+    The filter is ``y = A x`` with ``A = D^-1 F``: ``F`` the (extended, cropped) convolution,
+    ``D`` the filtered weight. Its diagonal is the self weight of each view's folded taps
+    (:func:`gpulf.boundary.self_weights`) over ``D``, so
+    ``SURE = ||y - x||^2 - sum_c N s_c + 2 sum_c s_c tr(A)``; with signal-dependent noise the
+    mean variance ``s_c`` stands for the per-sample one (exact where ``A_ii`` is constant).
+    """
+    from . import boundary as _boundary
+    from .planner import filter as _filter
+
+    grid = x.shape[:2]
+    K = fir.kernel_support(pb, grid)
+    b = _boundary.resolve(bnd, pb)
+    y, D = _filter(x, pb, method="frequency", boundary=b, support=K, clamp=False, return_weight=True)
+    err = y.astype(np.float64)
+    err -= x if clean is None else clean
+    total = float(np.vdot(err.ravel(), err.ravel()))
+    if clean is not None:
+        return total
+    reach = int(math.ceil(abs(b.slope) * 2 * max(grid))) + 1 if b.mode == "slope" else 0
+    kernel, origin = fir.design_kernel(pb, K, dtype=np.float64)
+    rv, ru = min(reach, K[2] // 2), min(reach, K[3] // 2)
+    near = kernel[:, :, origin[2] - rv:origin[2] + rv + 1, origin[3] - ru:origin[3] + ru + 1]
+    sw = _boundary.self_weights(fir.Taps.from_kernel(near, (origin[0], origin[1], rv, ru)), grid, b)
+    inv = np.zeros(D.shape)
+    ok = D > _checks.MIN_WEIGHT
+    inv[ok] = 1.0 / D[ok]
+    trace = float((sw[:, :, None, None] * inv).sum())
+    n = math.prod(x.shape[:4])
+    return total - n * float(var.sum()) + 2.0 * float(var.sum()) * trace
+
+
+def _refine(score: Callable[[list[np.ndarray]], np.ndarray], space: _Space, q0: np.ndarray, budget: int) -> np.ndarray:
+    """Compass search on the applied filter's objective from ``q0``, at half the steps."""
+    f0 = float(score([q0])[0])
+    if not math.isfinite(f0) or budget <= 1:
+        return q0
+    q, _ = _compass(score, replace(space, steps=space.steps / 2), q0, f0, budget - 1)
+    return q
+
+
+def _check_common(family, bw_range, slope_limit, search, hypercone_method, max_evaluations, starts, boundary,
+                  refine_evaluations, spatial_range):
     fam = _check_family(family)
     lim = _checks.number("slope_limit", slope_limit, lo=0.05, hi=100)
-    bw = _checks.vector("bw_range", bw_range, 2, lo=1e-4, hi=10)
-    if bw[1] <= bw[0]:
-        raise ParameterError(f"bw_range must be ascending (low, high), got {bw_range!r}")
+    bw = None
+    if bw_range is not None:
+        bw = _checks.vector("bw_range", bw_range, 2, lo=1e-4, hi=10)
+        if bw[1] <= bw[0]:
+            raise ParameterError(f"bw_range must be ascending (low, high), got {bw_range!r}")
+    sp = None
+    if spatial_range is not None:
+        sp = _checks.vector("spatial_range", spatial_range, 2, lo=1e-4, hi=10)
+        if sp[1] <= sp[0]:
+            raise ParameterError(f"spatial_range must be ascending (low, high), got {spatial_range!r}")
     mode = _checks.choice("search", search, ("fast", "exhaustive"))
     method = _checks.choice("hypercone_method", hypercone_method, ("rotated", "direct"))
     maxe = _checks.number("max_evaluations", max_evaluations, lo=1, hi=10**7, integer=True)
     nst = _checks.number("starts", starts, lo=1, hi=100, integer=True)
-    return fam, lim, bw, mode == "exhaustive", method, maxe, nst
+    bnd = _checks.choice("boundary", "default" if boundary is None else boundary, BOUNDARIES)
+    ref = _checks.number("refine_evaluations", refine_evaluations, lo=0, hi=10**5, integer=True)
+    return fam, lim, bw, mode == "exhaustive", method, maxe, nst, bnd, ref, sp
 
 
-def _result(family, params, total, obj, sigma, objective, t0, nm, est, timings, method) -> TuneResult:
-    extra = {}
-    if family == "hyperfan" and method != "rotated":
-        extra["hypercone_method"] = method
-    if family == "hypercone" and method != "rotated":
-        extra["method"] = method
-    pb = design.passband(family, **params, **extra)
+#: What :func:`auto` and :func:`oracle` tune for: ``circular`` is
+#: :func:`gpulf.reference.filter_fft` (the toolbox's circular filter, for which the reduced
+#: spectrum is exact); the others are :func:`gpulf.filter` with that angular boundary
+#: (``default``: :data:`gpulf.boundary.DEFAULT`), refined on the applied filter itself.
+BOUNDARIES = ("default", "slope", "reflect", "zero", "circular")
+
+
+def _tune(x: np.ndarray, obj: _Objective, fam: str, rng, bw, lim, exhaustive, maxe, nst, fixed, spatial,
+          spatial_range, allow_degenerate, bnd, refine, refine_samples, method, var=None, clean=None):
+    """The shared search of :func:`auto` and :func:`oracle`: fast grid and compass on the
+    reduced spectrum, then (for a boundary other than ``circular``) the compass on the
+    applied filter, rounding, and the final total. Returns ``(params, total, space, q)``."""
+    bw = bw if bw is not None else (bandwidth_floor(x.shape[:2]), BW_RANGE[1])
+    sp = (spatial_range or SPATIAL_RANGE) if spatial else None
+    space = _space(fam, rng, bw, lim, sp, 0.0 if allow_degenerate else MIN_FAN)
+    timings = {}
+    t = time.perf_counter()
+    space, q, f = _search(obj, space, rng, bw, exhaustive, maxe, nst, fixed)
+    timings["search"] = time.perf_counter() - t
+    if bnd == "circular":
+        params = _rounded(space.params(q))
+        return params, float(_totals(obj, fam, [params], exact=True)[0]), space, q, timings
+    b = None if bnd == "default" else bnd
+    extra = _extra(fam, method)
+    part = _central_crop(x, refine_samples)
+    ref = None if clean is None else _central_crop(clean, refine_samples)
+
+    def applied(data, truth):
+        def score(qs):
+            return np.array([_applied_total(data, design.passband(fam, **space.params(q), **extra), b, var, truth)
+                             for q in qs])
+        return _guarded(space, score)
+
+    t = time.perf_counter()
+    q = _refine(applied(part, ref), space, q, refine)
+    params = _rounded(space.params(q))
+    total = _applied_total(x, design.passband(fam, **params, **extra), b, var, clean)
+    timings["refine"] = time.perf_counter() - t
+    return params, total, space, q, timings
+
+
+def _extra(family: str, method: str) -> dict:
+    """The hypercone form as the family's passband parameter (only when not the default)."""
+    if method == "rotated" or family not in ("hyperfan", "hypercone"):
+        return {}
+    return {"hypercone_method" if family == "hyperfan" else "method": method}
+
+
+def _result(family, params, total, obj, sigma, objective, t0, nm, est, timings, method, space, q, bnd) -> TuneResult:
+    pb = design.passband(family, **params, **_extra(family, method))
     return TuneResult(
         family=family, passband=pb, params=dict(params), predicted_mse=float(total / (obj.N * obj.channels)),
         sigma=tuple(float(s) for s in sigma), objective=objective, time_s=time.perf_counter() - t0,
-        evaluations=obj.evaluations, noise=nm, slopes=est, timings=timings,
+        evaluations=obj.evaluations, noise=nm, slopes=est, timings=timings, on_bound=_on_bound(space, q),
+        boundary=bnd,
     )
 
 
@@ -961,13 +1220,19 @@ def auto(
     noise_model: str = "gaussian",
     slopes: Any = None,
     slope_limit: float = 4.0,
-    bw_range: tuple[float, float] = BW_RANGE,
+    bw_range: tuple[float, float] | None = None,
     search: str = "fast",
     hypercone_method: str = "rotated",
     max_evaluations: int = 400,
     starts: int = 2,
     estimate_samples: int = 2**21,
     fixed: dict | None = None,
+    spatial: bool = True,
+    spatial_range: tuple[float, float] | None = None,
+    allow_degenerate: bool = False,
+    boundary: str | None = None,
+    refine_evaluations: int = 16,
+    refine_samples: int = 2**18,
 ) -> TuneResult:
     """Tune a passband to a noisy light field by minimising SURE, without ground truth.
 
@@ -976,18 +1241,20 @@ def auto(
     lf : LightField or array_like, shape (Nt, Ns, Nv, Nu[, C])
         The noisy light field (non-finite samples are replaced by the channel mean).
     family : {"hyperfan", "plane", "dualfan", "hypercone", "gaussian"}
-        Passband family; its parameters are :data:`FAMILIES` ``[family]``.
+        Passband family; its parameters are :data:`FAMILIES` ``[family]`` (and ``spatial_bw``).
     sigma : NoiseModel, float or per-channel sequence, optional
         Noise level (intensity units). Default: estimated with :func:`gpulf.noise.estimate`.
     noise_model : {"gaussian", "poisson-gaussian"}
         Model estimated when ``sigma`` is None. Poisson-Gaussian noise enters SURE through its
         mean variance, which keeps SURE unbiased for these linear filters (module docstring).
     slopes : (float, float) or SlopeEstimate, optional
-        Slope range that centres the search grid (default: :func:`estimate_slopes`).
+        Slope range that centres the search grid (default: :func:`estimate_slopes`). The
+        slopes are searched within it widened by :data:`SLOPE_MARGIN`.
     slope_limit : float
         Largest slope magnitude considered (pixels per view step).
-    bw_range : (float, float)
-        Bandwidth bounds, cycles/sample.
+    bw_range : (float, float), optional
+        Bandwidth bounds, cycles/sample. Default: :func:`bandwidth_floor` of the grid to
+        ``BW_RANGE[1]``; a range given here is searched as given (a lower floor is asked for).
     search : {"fast", "exhaustive"}
         Coarse grid with a hyperfan's two bandwidths tied (fast) or all combinations,
         followed in both cases by a compass search over every parameter.
@@ -1002,25 +1269,47 @@ def auto(
     estimate_samples : int
         The noise and slope estimates use at most this many samples per channel: a central
         crop of every view when the light field is larger (global properties; this bounds
-        their cost). SURE always uses the whole light field.
+        their cost).
     fixed : dict, optional
         Parameters held at given values, e.g. ``{"slope1": 0, "slope2": 1.4}`` to tune only
-        the bandwidths of a hyperfan focused on a chosen depth range. SURE scores the error
-        against the noise-free light field *with every layer*: left free, the slopes go
-        where denoising is best, which need not be the range a user wants in focus.
+        the bandwidths of a hyperfan focused on a chosen depth range (``spatial_bw`` too).
+        SURE scores the error against the noise-free light field *with every layer*: left
+        free, the slopes go where denoising is best, which need not be the range a user
+        wants in focus.
+    spatial : bool
+        Also tune the spatial band ``spatial_bw`` (:mod:`gpulf.design`) in ``spatial_range``
+        (default :data:`SPATIAL_RANGE`); when its widest value wins, the passband without
+        a band is scored too and kept if no worse.
+    allow_degenerate : bool
+        Let a fan's two slopes meet (default: at least :data:`MIN_FAN` apart; a thinner fan
+        is a plane).
+    boundary : {None, "slope", "reflect", "zero", "circular"}
+        The filter the parameters are for. ``"circular"``: :func:`gpulf.reference.filter_fft`
+        (the toolbox's, wrapping at the borders), whose SURE the reduced spectrum gives
+        exactly. Otherwise :func:`gpulf.filter` with that angular boundary (None:
+        :data:`gpulf.boundary.DEFAULT`): the search on the reduced spectrum is followed by a
+        compass search of ``refine_evaluations`` candidates scored by the exact SURE of the
+        applied filter, on a central crop of at most ``refine_samples`` samples per channel,
+        and ``predicted_mse`` is that filter's SURE on the whole light field.
 
     Returns
     -------
     TuneResult
-        ``result.passband(lf.shape)`` is the H to filter with; ``result.predicted_mse`` the
-        SURE estimate of its MSE per sample over the whole 4D light field.
+        ``result.passband`` is the filter to apply (``gpulf.filter(lf, result.passband)``,
+        or ``filter_fft(lf, result.passband(lf.shape))`` for ``boundary="circular"``);
+        ``result.predicted_mse`` the SURE estimate of its MSE per sample over the whole 4D
+        light field; ``result.on_bound`` the parameters that ended on a bound of the search.
     """
     t0 = time.perf_counter()
-    fam, lim, bw, exhaustive, method, maxe, nst = _check_common(family, bw_range, slope_limit, search,
-                                                                hypercone_method, max_evaluations, starts)
+    fam, lim, bw, exhaustive, method, maxe, nst, bnd, ref, sp = _check_common(
+        family, bw_range, slope_limit, search, hypercone_method, max_evaluations, starts, boundary,
+        refine_evaluations, spatial_range)
     fixed = _check_fixed(fam, fixed, lim)
     noise_model = _checks.choice("noise_model", noise_model, noise.MODELS)
     cap = _checks.number("estimate_samples", estimate_samples, lo=4096, integer=True)
+    rcap = _checks.number("refine_samples", refine_samples, lo=4096, integer=True)
+    spatial = _checks.boolean("spatial", spatial) or "spatial_bw" in fixed
+    allow_degenerate = _checks.boolean("allow_degenerate", allow_degenerate)
     x = _prepare(lf)
     _check_views(x.shape, "auto")
     nchan = x.shape[-1]
@@ -1039,12 +1328,12 @@ def auto(
     else:
         rng = est.range
     t = time.perf_counter()
-    obj = _sure_objective(x, var, method, bw[1])
+    obj = _sure_objective(x, var, method, (bw or BW_RANGE)[1])
     timings["sure_setup"] = time.perf_counter() - t
-    t = time.perf_counter()
-    params, total = _search(obj, fam, rng, bw, lim, exhaustive, maxe, nst, fixed)
-    timings["search"] = time.perf_counter() - t
-    return _result(fam, params, total, obj, np.sqrt(var), "sure", t0, nm, est, timings, method)
+    params, total, space, q, more = _tune(x, obj, fam, rng, bw, lim, exhaustive, maxe, nst, fixed, spatial, sp,
+                                          allow_degenerate, bnd, ref, rcap, method, var=var)
+    timings.update(more)
+    return _result(fam, params, total, obj, np.sqrt(var), "sure", t0, nm, est, timings, method, space, q, bnd)
 
 
 def oracle(
@@ -1054,20 +1343,27 @@ def oracle(
     *,
     slopes: Any = None,
     slope_limit: float = 4.0,
-    bw_range: tuple[float, float] = BW_RANGE,
+    bw_range: tuple[float, float] | None = None,
     search: str = "exhaustive",
     hypercone_method: str = "rotated",
     max_evaluations: int = 2000,
     starts: int = 5,
     fixed: dict | None = None,
+    spatial: bool = True,
+    spatial_range: tuple[float, float] | None = None,
+    allow_degenerate: bool = False,
+    boundary: str | None = None,
+    refine_evaluations: int = 16,
+    refine_samples: int = 2**18,
 ) -> TuneResult:
     """The best passband of a family by the TRUE error against the clean light field.
 
     The parameter space of :func:`auto`, searched harder by default (every combination of the
-    coarse grid, then five compass refinements), scored by the exact squared error of
-    ``filter_fft(lf_noisy, H, clamp=False)`` against ``clean``, computed in the frequency
-    domain like SURE. ``slopes`` defaults to the estimate :func:`auto` makes from the noisy
-    light field, so both search the same grid. Parameters as for :func:`auto`.
+    coarse grid, then five compass refinements), scored by the exact squared error against
+    ``clean`` of the filter ``boundary`` names (as for :func:`auto`: the reduced spectrum for
+    the search, the applied filter for the refinement and ``predicted_mse``). ``slopes``
+    defaults to the estimate :func:`auto` makes from the noisy light field, so both search
+    the same grid. Parameters as for :func:`auto`.
 
     Returns
     -------
@@ -1076,9 +1372,13 @@ def oracle(
         light field; ``sigma`` the realised noise level per channel.
     """
     t0 = time.perf_counter()
-    fam, lim, bw, exhaustive, method, maxe, nst = _check_common(family, bw_range, slope_limit, search,
-                                                                hypercone_method, max_evaluations, starts)
+    fam, lim, bw, exhaustive, method, maxe, nst, bnd, ref_evals, sp = _check_common(
+        family, bw_range, slope_limit, search, hypercone_method, max_evaluations, starts, boundary,
+        refine_evaluations, spatial_range)
     fixed = _check_fixed(fam, fixed, lim)
+    rcap = _checks.number("refine_samples", refine_samples, lo=4096, integer=True)
+    spatial = _checks.boolean("spatial", spatial) or "spatial_bw" in fixed
+    allow_degenerate = _checks.boolean("allow_degenerate", allow_degenerate)
     x = _prepare(lf_noisy, "lf_noisy")
     ref = _prepare(clean, "clean")
     if ref.shape != x.shape:
@@ -1089,7 +1389,9 @@ def oracle(
         rng = est.range
     else:
         rng, est = _slope_range(slopes, lim), None
-    obj = _true_objective(x, ref, method, bw[1])
-    params, total = _search(obj, fam, rng, bw, lim, exhaustive, maxe, nst, fixed)
+    obj = _true_objective(x, ref, method, (bw or BW_RANGE)[1])
+    params, total, space, q, timings = _tune(x, obj, fam, rng, bw, lim, exhaustive, maxe, nst, fixed, spatial, sp,
+                                             allow_degenerate, bnd, ref_evals, rcap, method,
+                                             clean=ref.astype(np.float64))
     rms = np.sqrt(((x.astype(np.float64) - ref) ** 2).mean(axis=(0, 1, 2, 3)))
-    return _result(fam, params, total, obj, rms, "true", t0, None, est, {}, method)
+    return _result(fam, params, total, obj, rms, "true", t0, None, est, timings, method, space, q, bnd)

@@ -16,6 +16,8 @@ from ._scenes import THREE_PLANES
 
 SCENE = THREE_PLANES
 SIGMA = 0.1
+#: the reduced-spectrum engine alone: exact for the circular filter, no refinement
+CIRCULAR = {"boundary": "circular"}
 
 
 @pytest.fixture(scope="module")
@@ -87,14 +89,15 @@ def test_sure_with_poisson_gaussian_mean_variance(clean):
 def test_predictions_match_the_filter_that_is_applied(clean, family):
     """The reduced-spectrum engine (factors, fold, DC, hypercone rescaling) is exact."""
     y = _noisy(clean, SIGMA, 1)
-    orc = tune.oracle(y, clean, family, search="fast", starts=1, max_evaluations=60)
+    orc = tune.oracle(y, clean, family, search="fast", starts=1, max_evaluations=60, **CIRCULAR)
     H = orc.passband(y.shape)
     assert orc.predicted_mse == pytest.approx(_true_mse(y, H, clean), rel=1e-4)
-    res = tune.auto(y, family, sigma=SIGMA, starts=1, max_evaluations=60)
+    res = tune.auto(y, family, sigma=SIGMA, starts=1, max_evaluations=60, **CIRCULAR)
     H = res.passband(y.shape)
     assert res.predicted_mse == pytest.approx(tune.sure(y, H, SIGMA), rel=1e-4)
     assert res.predicted_mse == pytest.approx(_true_mse(y, H, clean), rel=0.10)
-    assert res.passband.kind == family and set(res.params) == set(tune.FAMILIES[family])
+    assert res.passband.kind == family and set(res.params) <= set(tune.FAMILIES[family]) | {"spatial_bw"}
+    assert set(tune.FAMILIES[family]) <= set(res.params)
     assert res.evaluations > 0 and res.time_s > 0
     json.dumps(res.to_dict())
 
@@ -105,9 +108,9 @@ def test_odd_and_even_sizes_rgb():
     base = np.stack([simulate.plane_lf((5, 7, 12, 11), 0.6, seed=k) for k in range(3)], axis=-1)
     y = (base + 0.1 * rng.standard_normal(base.shape)).astype(np.float32)
     for family in ("hyperfan", "plane", "gaussian"):
-        orc = tune.oracle(y, base, family, search="fast", starts=1, max_evaluations=40)
+        orc = tune.oracle(y, base, family, search="fast", starts=1, max_evaluations=40, **CIRCULAR)
         assert orc.predicted_mse == pytest.approx(_true_mse(y, orc.passband(y.shape), base), rel=1e-4)
-    res = tune.auto(y, "hyperfan", sigma=[0.1, 0.1, 0.1], starts=1, max_evaluations=40)
+    res = tune.auto(y, "hyperfan", sigma=[0.1, 0.1, 0.1], starts=1, max_evaluations=40, **CIRCULAR)
     assert res.predicted_mse == pytest.approx(tune.sure(y, res.passband(y.shape), 0.1), rel=1e-4)
 
 
@@ -121,6 +124,14 @@ def test_factors_equal_the_design_builders():
         full = obj.cut4(build(shape, *params, precision="double"))
         outer = np.outer(obj.factor(kind, params, "tv"), obj.factor(kind, params, "su"))
         np.testing.assert_allclose(outer, full, atol=1e-9)
+        # with the spatial band: each factor takes its axis' share
+        full = obj.cut4(build(shape, *params, precision="double", spatial_bw=0.15))
+        outer = np.outer(obj.factor(kind, params, "tv", 0.15), obj.factor(kind, params, "su", 0.15))
+        np.testing.assert_allclose(outer, full, atol=1e-9)
+    band = obj.cut4(design.hypercone(shape, 0.2, precision="double", spatial_bw=0.1)
+                    / design.hypercone(shape, 0.2, precision="double"))
+    np.testing.assert_allclose(np.outer(obj.factor(None, (), "tv", 0.1), obj.factor(None, (), "su", 0.1)), band,
+                               atol=1e-9)
     for bw in (0.004, 0.01, 0.05, 0.2):  # rescaled from one single-precision build
         _, qb = obj.hypercone(bw, exact=True)
         hc = obj.cut4(design.hypercone(shape, bw, precision="double"))
@@ -130,8 +141,8 @@ def test_factors_equal_the_design_builders():
 
 def test_auto_within_half_db_of_oracle(clean):
     y = _noisy(clean, 0.2, 9)  # input PSNR 14 dB
-    res = tune.auto(y)  # sigma and slopes estimated
-    orc = tune.oracle(y, clean)
+    res = tune.auto(y, **CIRCULAR)  # sigma and slopes estimated
+    orc = tune.oracle(y, clean, **CIRCULAR)
     true = _true_mse(y, res.passband(y.shape), clean)
     assert _psnr(true) > _psnr(orc.predicted_mse) - 0.5
     assert _psnr(true) > 14 + 6  # it does denoise
@@ -147,8 +158,8 @@ def test_multimodal_surface_finds_the_best_basin():
     clean = r.clean.astype(np.float64)
     y = _noisy(clean, 0.2, 1001)
     for family in ("plane", "dualfan"):
-        res = tune.auto(y, family)
-        orc = tune.oracle(y, clean, family)
+        res = tune.auto(y, family, **CIRCULAR)
+        orc = tune.oracle(y, clean, family, **CIRCULAR)
         assert _psnr(_true_mse(y, res.passband(y.shape), clean)) > _psnr(orc.predicted_mse) - 0.5
 
 
@@ -240,7 +251,7 @@ def test_fixed_parameters_are_held_and_the_rest_tuned():
     from gpulf import simulate
 
     r = simulate.render(simulate.load_scene("demo"))
-    res = tune.auto(r.observed, "hyperfan", fixed={"slope1": 0.0, "slope2": 1.4})
+    res = tune.auto(r.observed, "hyperfan", fixed={"slope1": 0.0, "slope2": 1.4}, spatial=False, **CIRCULAR)
     assert res.params["slope1"] == 0.0 and res.params["slope2"] == 1.4
     # the bandwidths are the SURE optimum given those slopes: no better one on a small grid
     from gpulf import reference
@@ -258,3 +269,105 @@ def test_fixed_parameters_are_held_and_the_rest_tuned():
         tune.auto(r.observed, "hyperfan", fixed={"slope3": 0})
     with pytest.raises(ParameterError, match="nothing left"):
         tune.auto(r.observed, "plane", fixed={"slope": 0, "bw": 0.1})
+
+
+# --------------------------------------------------------------------------- the applied filter
+
+SMALL = {"geometry": {"views": [5, 5], "size": [32, 32]}, "layers": [
+    {"type": "plane", "slope": 0.8, "seed": 31, "mean": 0.5, "contrast": 0.2},
+    {"type": "plane", "slope": 0.2, "seed": 32, "mean": 0.45, "contrast": 0.2,
+     "extent": {"shape": "disc", "center": [16, 16], "radius": 9}}]}
+
+
+@pytest.fixture(scope="module")
+def small():
+    return simulate.render(SMALL).clean.astype(np.float64)
+
+
+def _applied_mse(y, pb, clean, boundary=None) -> float:
+    import gpulf
+
+    out = gpulf.filter(y, pb, method="frequency", boundary=boundary, clamp=False, precision="double")
+    return float(((out - clean) ** 2).mean())
+
+
+@pytest.mark.parametrize("boundary", ["slope", "zero"])
+def test_sure_of_the_applied_filter_is_unbiased(small, boundary):
+    """SURE with the filter's true diagonal (folded self weights over the filtered weight)
+    against the true error of gpulf.filter, over noise draws (a small light field: one draw's
+    estimate spreads by up to about 20 %)."""
+    pb = design.passband("hyperfan", slope1=0.1, slope2=0.9, bw=0.08, hypercone_bw=0.06, spatial_bw=0.25)
+    diff = []
+    for seed in range(6):
+        y = _noisy(small, SIGMA, 100 + seed)
+        true = _applied_mse(y, pb, small, boundary)
+        est = tune.sure_applied(y, pb, SIGMA, boundary)
+        assert abs(est / true - 1) < 0.3
+        diff.append(est - true)
+    diff = np.array(diff)
+    assert abs(diff.mean()) <= 3 * diff.std(ddof=1) / math.sqrt(diff.size) + 1e-7
+
+
+def test_auto_predicts_the_filter_it_tunes_for(small):
+    y = _noisy(small, 0.15, 7)
+    res = tune.auto(y, "hyperfan", sigma=0.15, slopes=(0.1, 0.9), refine_evaluations=6)
+    assert res.boundary == "default" and "refine" in res.timings
+    assert res.predicted_mse == pytest.approx(tune.sure_applied(y, res.passband, 0.15), rel=1e-4)
+    assert res.predicted_mse == pytest.approx(_applied_mse(y, res.passband, small), rel=0.3)  # one draw
+    orc = tune.oracle(y, small, "hyperfan", slopes=(0.1, 0.9), search="fast", refine_evaluations=6)
+    assert orc.predicted_mse == pytest.approx(_applied_mse(y, orc.passband, small), rel=1e-3)
+    assert _psnr(_applied_mse(y, res.passband, small)) > _psnr(orc.predicted_mse) - 0.5
+
+
+def test_slopes_stay_within_the_estimated_range_and_fans_are_not_planes(small):
+    y = _noisy(small, 0.2, 8)
+    for family in ("hyperfan", "dualfan", "plane"):
+        res = tune.auto(y, family, sigma=0.2, slopes=(0.2, 0.8), **CIRCULAR)
+        lo, hi = res.passband.slopes
+        margin = max(tune.SLOPE_MARGIN[0] * 0.6, tune.SLOPE_MARGIN[1])
+        assert 0.2 - margin - 1e-9 <= lo <= hi <= 0.8 + margin + 1e-9, (family, lo, hi)
+        if family != "plane":
+            assert hi - lo >= tune.MIN_FAN - 1e-9, (family, lo, hi)
+    # a single plane: the fan wants to collapse; allowed only when asked
+    one = simulate.plane_lf((5, 5, 32, 32, 1), 0.5, seed=4).astype(np.float64)
+    y = _noisy(one, 0.2, 9)
+    res = tune.auto(y, "dualfan", sigma=0.2, slopes=(0.3, 0.7), **CIRCULAR)
+    assert res.params["slope2"] - res.params["slope1"] >= tune.MIN_FAN - 1e-9
+    loose = tune.auto(y, "dualfan", sigma=0.2, slopes=(0.3, 0.7), allow_degenerate=True, **CIRCULAR)
+    assert loose.predicted_mse <= res.predicted_mse * (1 + 1e-6)
+
+
+def test_bandwidth_floor_and_bounds_are_reported(small):
+    assert tune.bandwidth_floor((9, 9)) == pytest.approx(0.5 / 17)
+    assert tune.bandwidth_floor((5, 10)) == pytest.approx(0.5 / 19)
+    y = _noisy(small, 0.1, 10)
+    res = tune.auto(y, "gaussian", sigma=0.1, spatial=False, **CIRCULAR)
+    assert res.params["bw"] >= tune.bandwidth_floor((5, 5)) - 1e-12
+    # a range whose top is far too narrow for this scene: the search ends on it, and says so
+    tight = tune.auto(y, "gaussian", sigma=0.1, spatial=False, bw_range=(0.01, 0.02), **CIRCULAR)
+    assert tight.params["bw"] == pytest.approx(0.02, rel=1e-2)
+    assert tight.on_bound == {"bw": "upper 0.02"}
+    assert json.loads(json.dumps(tight.to_dict()))["on_bound"] == {"bw": "upper 0.02"}
+
+
+def test_parameters_are_rounded_for_reports(small):
+    y = _noisy(small, 0.2, 11)
+    res = tune.auto(y, "hyperfan", sigma=0.2, **CIRCULAR)
+    for k, v in res.params.items():
+        if "slope" in k:
+            assert round(v, 3) == v
+        else:
+            assert float(f"{v:.3g}") == v
+    assert res.passband.params["slope1"] == res.params["slope1"]
+
+
+def test_spatial_band_is_tuned_and_helps_a_smooth_scene():
+    """A smooth texture in heavy noise: the hyperfan passes every spatial frequency along its
+    fan, so a spatial band lowers the error; SURE finds it and scores it exactly."""
+    clean = simulate.plane_lf((5, 5, 48, 48, 1), 0.4, seed=5, cutoff=0.08).astype(np.float64)
+    y = _noisy(clean, 0.2, 12)
+    with_band = tune.auto(y, "hyperfan", sigma=0.2, slopes=(0.2, 0.6), **CIRCULAR)
+    without = tune.auto(y, "hyperfan", sigma=0.2, slopes=(0.2, 0.6), spatial=False, **CIRCULAR)
+    assert "spatial_bw" in with_band.params and with_band.params["spatial_bw"] < tune.SPATIAL_RANGE[1]
+    assert _true_mse(y, with_band.passband(y.shape), clean) < 0.8 * _true_mse(y, without.passband(y.shape), clean)
+    assert with_band.predicted_mse == pytest.approx(tune.sure(y, with_band.passband(y.shape), 0.2), rel=1e-4)
