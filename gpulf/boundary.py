@@ -38,16 +38,18 @@ sample it reads, so the kernels need no change and both give the same numbers.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from . import _checks, reference
+from . import _checks, fir, reference
 from .errors import ParameterError, ParameterTypeError
 from .fir import Taps
 
-__all__ = ["MODES", "DEFAULT", "Boundary", "resolve", "pad_for", "extend", "crop", "extended_shape", "extend_input", "fold", "fold_view", "gather_views",
+__all__ = ["MODES", "DEFAULT", "Boundary", "resolve", "pad_for", "extend", "crop", "extended_shape", "extend_input", "filter_reference", "fold", "fold_view",
            "self_weights"]
 
 #: The treatments, see the module docstring.
@@ -148,39 +150,23 @@ def _axis_terms(te: np.ndarray, n: int, b: Boundary) -> tuple[np.ndarray, np.nda
     return np.stack([src, src], axis=-1), shift, coef
 
 
-def _extend_axis(a: np.ndarray, pad: int, b: Boundary, axis: int, spatial: int) -> np.ndarray:
-    """``E`` along one angular axis of ``a`` (its paired spatial axis ``spatial``); ``a``
-    already holds the spatial margin (zero weight), which displaced views fill."""
-    n, m = a.shape[axis], a.shape[spatial]
-    shape = list(a.shape)
-    shape[axis] = n + 2 * pad
-    out = np.zeros(shape, dtype=a.dtype)
-    src, shift, coef = _axis_terms(np.arange(-pad, n + pad), n, b)
-    sp = spatial - (spatial > axis)  # the spatial axis once the angular one is indexed away
-    for i in range(n + 2 * pad):
-        dst = out[(slice(None),) * axis + (i,)]
-        for j in range(2):
-            c, k = coef[i, j], int(shift[i, j])
-            if c == 0 or abs(k) >= m:
-                continue
-            view = a[(slice(None),) * axis + (int(src[i, j]),)]
-            lo, hi = max(0, -k), min(m, m - k)  # dst[v] += c * view[v + k] for in-range v + k
-            d_sl = [slice(None)] * view.ndim
-            s_sl = [slice(None)] * view.ndim
-            d_sl[sp], s_sl[sp] = slice(lo, hi), slice(lo + k, hi + k)
-            if c == 1:
-                dst[tuple(d_sl)] += view[tuple(s_sl)]
-            else:
-                dst[tuple(d_sl)] += a.dtype.type(c) * view[tuple(s_sl)]
-    return out
+def _place(dst: np.ndarray, src: np.ndarray, c: float, kv: int, ku: int) -> None:
+    """``dst[v, u] += c * src[v + kv, u + ku]`` where ``v + kv``, ``u + ku`` are in range
+    (``dst`` and ``src`` of one shape, leading axes v, u)."""
+    nv, nu = dst.shape[:2]
+    v0, v1, u0, u1 = max(0, -kv), min(nv, nv - kv), max(0, -ku), min(nu, nu - ku)
+    if v1 > v0 and u1 > u0:
+        part = src[v0 + kv:v1 + kv, u0 + ku:u1 + ku]
+        dst[v0:v1, u0:u1] += part if c == 1 else src.dtype.type(c) * part
 
 
-def extend(lf: np.ndarray, weight: np.ndarray | None, pad: Sequence[int], boundary: Boundary):
+def extend(lf: np.ndarray, weight: np.ndarray | None, pad: Sequence[int], boundary: Boundary, *,
+           out: np.ndarray | None = None, wout: np.ndarray | None = None):
     """The light field and weight on the extended grid, for the FFT methods.
 
     Parameters
     ----------
-    lf : ndarray (Nt, Ns, Nv, Nu, C), float
+    lf : ndarray (Nt, Ns, Nv, Nu, C), float (a memmap is read one view at a time)
         Samples (non-finite ones already given weight 0 and set to 0,
         :func:`gpulf.reference.prepare`).
     weight : ndarray (Nt, Ns, Nv, Nu) or None
@@ -188,14 +174,17 @@ def extend(lf: np.ndarray, weight: np.ndarray | None, pad: Sequence[int], bounda
     pad : (pt, ps, mv, mu)
         Views and pixels added on each side (:func:`pad_for`).
     boundary : Boundary
+    out, wout : ndarray, optional
+        Arrays of the extended shape to fill (e.g. memmaps: the extension is built one view
+        at a time); default new in-RAM arrays.
 
     Returns
     -------
     x : ndarray (Nt + 2 pt, Ns + 2 ps, Nv + 2 mv, Nu + 2 mu, C), the input's dtype
         ``E(W x) / E(W)`` where ``E(W) > 0``, else 0 (the spatial margin of in-grid views is
         empty, weight 0).
-    w : ndarray, the extended shape without C, or None
-        ``E(W)``; None where it is all 1 (no weight in, no margin, whole displacements).
+    w : ndarray, the extended shape without C
+        ``E(W)``.
 
     Filtering ``(x, w)`` normalised and cropping (:func:`crop`) is the treatment's filter.
     """
@@ -206,25 +195,57 @@ def extend(lf: np.ndarray, weight: np.ndarray | None, pad: Sequence[int], bounda
     for name, n, p in (("t", nt, pt), ("s", ns, ps)):
         if not 0 <= p <= max(n - 1, 0):
             raise ParameterError(f"pad in {name} must be in [0, {n - 1}] (a mirror of {n} views), got {p}")
-    _checks.fits_in_memory(
-        f"the light field extended by {pt}, {ps} views ({boundary.mode} boundary)",
-        2.0 * (nt + 2 * pt) * (ns + 2 * ps) * (nv + 2 * mv) * (nu + 2 * mu) * (nc + 1) * lf.dtype.itemsize,
-        "use boundary='zero' (no extension) or the spatial method (it folds taps instead)",
-    )
-    whole = boundary.mode != "slope" or all(
-        float(boundary.slope * d).is_integer() for d in range(1, 2 * max(pt, ps)))
-    margin = ((0, 0), (0, 0), (mv, mv), (mu, mu))
-    if weight is None and whole and not (mv or mu):  # E only moves samples: no weight is made
-        return _extend_axis(_extend_axis(lf, pt, boundary, 0, 2), ps, boundary, 1, 3), None
-    w = np.ones(lf.shape[:4], dtype=lf.dtype) if weight is None else np.asarray(weight, dtype=lf.dtype)
-    wx = np.pad(lf * w[..., None], margin + ((0, 0),))
-    w = np.pad(w, margin)
-    wx = _extend_axis(_extend_axis(wx, pt, boundary, 0, 2), ps, boundary, 1, 3)
-    we = _extend_axis(_extend_axis(w, pt, boundary, 0, 2), ps, boundary, 1, 3)
-    ok = we > 0
-    wx /= np.where(ok, we, 1)[..., None]
-    wx[~ok] = 0
-    return wx, we
+    shape = extended_shape(lf.shape, pad)
+    if out is None:
+        _checks.fits_in_memory(
+            f"the light field extended by {pt}, {ps} views ({boundary.mode} boundary)",
+            2.0 * math.prod(shape[:4]) * (nc + 1) * lf.dtype.itemsize,
+            "use boundary='zero' (no extension) or the spatial method (it folds taps instead)",
+        )
+        out, wout = np.empty(shape, lf.dtype), np.empty(shape[:4], lf.dtype)
+    def view(t: int, s: int):
+        return lf[t, s], None if weight is None else weight[t, s]
+
+    return _extend_views(view, lf.shape, lf.dtype, (pt, ps, mv, mu), boundary, out, wout)
+
+
+def _extend_views(view, shape5: Sequence[int], dtype, pad: Sequence[int], boundary: Boundary, out: np.ndarray,
+                  wout: np.ndarray):
+    """Fill ``out``/``wout`` with :func:`extend` one extended view at a time; ``view(t, s)``
+    gives a prepared source view and its weight (or None)."""
+    pt, ps, mv, mu = pad
+    nt, ns, nv, nu, nc = shape5
+    shape = extended_shape(shape5, pad)
+    rows = _axis_terms(np.arange(-pt, nt + pt), nt, boundary)
+    cols = _axis_terms(np.arange(-ps, ns + ps), ns, boundary)
+    dt = np.dtype(dtype).type
+    acc = np.empty(shape[2:], dtype)
+    wacc = np.empty(shape[2:4], dtype)
+    sx = np.zeros(shape[2:], dtype)  # one source view (weighted) and its weight, with margins
+    sw = np.zeros(shape[2:4], dtype)
+    for i in range(shape[0]):
+        for j in range(shape[1]):
+            acc[...] = 0
+            wacc[...] = 0
+            for a in range(2):
+                for b in range(2):
+                    c = rows[2][i, a] * cols[2][j, b]
+                    if c == 0:
+                        continue
+                    x, w = view(int(rows[0][i, a]), int(cols[0][j, b]))
+                    x = np.asarray(x, dtype=dtype)
+                    sx[mv:mv + nv, mu:mu + nu] = x if w is None else x * np.asarray(w, dtype=dtype)[..., None]
+                    sw[mv:mv + nv, mu:mu + nu] = dt(1) if w is None else w
+                    kv, ku = int(rows[1][i, a]), int(cols[1][j, b])
+                    _place(acc, sx, c, kv, ku)
+                    _place(wacc, sw, c, kv, ku)
+            ok = wacc > 0
+            acc /= np.where(ok, wacc, dt(1))[..., None]
+            acc[~ok] = 0
+            np.minimum(wacc, dt(1), out=wacc)  # coefficients summing to 1 may round a weight past it
+            out[i, j] = acc
+            wout[i, j] = wacc
+    return out, wout
 
 
 def extended_shape(shape: Sequence[int], pad: Sequence[int]) -> tuple[int, ...]:
@@ -234,13 +255,56 @@ def extended_shape(shape: Sequence[int], pad: Sequence[int]) -> tuple[int, ...]:
     return ext + tuple(shape[4:])
 
 
-def extend_input(lf, weight, pad: Sequence[int], boundary: Boundary, precision: str = "single"):
+def extend_input(lf, weight, pad: Sequence[int], boundary: Boundary, precision: str = "single",
+                 directory: str | os.PathLike | None = None):
     """:func:`extend` of an unprepared light field (array, memmap, 4D or 5D) and weight, in
     the arithmetic of ``precision``: the FFT methods' input for the treatment. Non-finite
-    samples get weight 0 first (:func:`gpulf.reference.prepare`). Returns ``(x, w)``, 5D."""
+    samples get weight 0 (:func:`gpulf.reference.prepare`, one view at a time).
+
+    ``directory``: write the extension to ``x.npy`` and ``w.npy`` memmaps there (bounded
+    memory, for inputs or outputs that do not live in RAM). Returns ``(x, w)``, 5D.
+    """
     dtype = np.float64 if _checks.choice("precision", precision, ("single", "double")) == "double" else np.float32
-    x, w, _ = reference.prepare(lf, weight, dtype=dtype)
-    return extend(x, w, pad, boundary)
+    src = lf if isinstance(lf, np.ndarray) else np.asarray(lf)
+    src = src[..., None] if src.ndim == 4 else src
+    if weight is not None and not isinstance(weight, np.ndarray):
+        weight = np.asarray(weight)
+    shape = extended_shape(src.shape, pad)
+    if directory is None:
+        x, w, _ = reference.prepare(src, weight, dtype=dtype)
+        return extend(x, w, pad, boundary)
+    d = Path(directory)
+    out = np.lib.format.open_memmap(d / "x.npy", mode="w+", dtype=dtype, shape=shape)
+    wout = np.lib.format.open_memmap(d / "w.npy", mode="w+", dtype=dtype, shape=shape[:4])
+
+    def view(t: int, s: int):  # prepared one view at a time: a memmap is never loaded whole
+        w = None if weight is None else np.asarray(weight[t, s])[None, None]
+        x, wp, _ = reference.prepare(np.asarray(src[t, s])[None, None], w, dtype=dtype)
+        return x[0, 0], None if wp is None else wp[0, 0]
+
+    return _extend_views(view, src.shape, dtype, pad, boundary, out, wout)
+
+
+def filter_reference(lf, passband, weight=None, *, boundary=None, support: Sequence[int] | None = None,
+                     precision: str = "single", return_weight: bool = False, **options):
+    """The filter :func:`gpulf.filter` applies, computed the plain way: the light field
+    extended by the treatment (:func:`extend_input`), filtered by
+    ``reference.filter_fft(..., linear=True)`` with the passband designed at the kernel
+    support ``K`` (default :func:`gpulf.fir.kernel_support`), cropped. The oracle of the
+    methods. ``options``: those of :func:`gpulf.reference.filter_fft` (``normalize``,
+    ``clamp``, ``min_weight``). Returns ``out`` (the input's shape) and, with
+    ``return_weight``, the filtered weight."""
+    arr = np.asarray(lf)
+    was_4d = arr.ndim == 4
+    K = fir.kernel_support(passband, arr.shape[:2]) if support is None else _checks.shape("support", support, 4)
+    b = resolve(boundary, passband)
+    pad = pad_for(K, arr.shape[:2], b)
+    x, w = extend_input(arr, weight, pad, b, precision)
+    out, wout = reference.filter_fft(x, passband(tuple(K)), w, linear=True, precision=precision, return_weight=True,
+                                     **options)
+    out = np.ascontiguousarray(crop(out, pad))
+    out = out[..., 0] if was_4d else out
+    return (out, None if wout is None else np.ascontiguousarray(crop(wout, pad))) if return_weight else out
 
 
 def crop(a: np.ndarray, pad: Sequence[int]) -> np.ndarray:

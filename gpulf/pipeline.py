@@ -63,6 +63,10 @@ class FilterSpec:
         Width (pixels) of the lowpass that estimates the veil.
     clamp : bool
         Clip the output to [0, 1].
+    boundary : {None, "slope", "reflect", "zero"}
+        Angular boundary treatment of the linear methods (:mod:`gpulf.boundary`; None: its default).
+    transpose : bool
+        Read the input with its camera grid transposed (:func:`gpulf.io.read`).
     """
 
     passband: dict | None = None
@@ -77,6 +81,8 @@ class FilterSpec:
     backscatter: str | None = None
     backscatter_sigma: float = 16.0
     clamp: bool = True
+    boundary: str | None = None
+    transpose: bool = False
     extra: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self):
@@ -95,6 +101,11 @@ class FilterSpec:
             _checks.choice("backscatter", self.backscatter, ("before", "after"))
         _checks.number("backscatter_sigma", self.backscatter_sigma, lo=0, lo_open=True)
         _checks.boolean("clamp", self.clamp)
+        _checks.boolean("transpose", self.transpose)
+        if self.boundary is not None:
+            from .boundary import MODES
+
+            _checks.choice("boundary", self.boundary, MODES)
         if self.engine is not None:
             from .fftengine import available_engines
 
@@ -121,7 +132,8 @@ def _resolve(lf: LightField, spec: FilterSpec) -> tuple[Passband, dict | None]:
         return Passband.from_dict(spec.passband), None
     from .tune import auto
 
-    res = auto(lf, family=spec.auto, fixed=spec.fixed)
+    # tuned for the filter that runs: the circular one, or gpulf.filter's (with its boundary)
+    res = auto(lf, family=spec.auto, fixed=spec.fixed, boundary="circular" if spec.method == "circular" else spec.boundary)
     return res.passband, res.to_dict()
 
 
@@ -163,7 +175,7 @@ def run(lf: LightField, spec: FilterSpec, *, out=None, weight_out=None, view: tu
     pb, tuned = _resolve(lf, spec)
     t_tune = time.perf_counter() - t0
     opts = dict(clamp=spec.clamp, taps=spec.taps, backend=spec.backend, device=spec.device, engine=spec.engine,
-                return_weight=True, return_info=True)
+                return_weight=True, return_info=True, boundary=spec.boundary)
     t1 = time.perf_counter()
     if spec.backscatter is None:
         result, wy, info = filtering.filter(lf, pb, spec.method, spec.memory_limit, out=out, weight_out=weight_out,
@@ -232,7 +244,7 @@ def process(src, dst, spec: FilterSpec, *, view: tuple[int, int] | None = None, 
     check_outputs([dst, io.weight_path(dst)] if suf == ".npy" else [dst],
                   inputs=[src, io.weight_path(src)] if str(src).lower().endswith(".npy") else [src])
     t0 = time.perf_counter()
-    lf = io.read(src, **(read_opts or {}))
+    lf = io.read(src, **({"transpose": True} if spec.transpose else {}), **(read_opts or {}))
     t_read = time.perf_counter() - t0
     if view is not None:
         _checks.view_index("view", view, lf.views)

@@ -1,6 +1,8 @@
 """gpulf.batch and ``gpulf batch``: many light fields on Dask workers, and one block-parallel.
 
-Outputs are checked against independent oracles: ``reference.filter_fft(..., linear=True)``
+Outputs are checked against independent oracles: ``reference.filter_fft(..., linear=True)`` (the
+block-parallel filter), of the light field extended by gpulf.filter's angular boundary for the jobs
+(``gpulf.boundary.filter_reference``),
 computed in this process. One 2-worker LocalCluster is shared by the module.
 """
 
@@ -23,6 +25,7 @@ distributed = pytest.importorskip("distributed")
 
 from gpulf import LightField, batch, design, io, reference  # noqa: E402
 from gpulf.batch import manifest as mf  # noqa: E402
+from gpulf.boundary import filter_reference  # noqa: E402
 from gpulf.errors import (  # noqa: E402
     InputFileNotFoundError, MissingDependencyError, ParameterError, ParameterTypeError, ResourceError,
 )
@@ -59,7 +62,7 @@ def _inputs(folder: Path, n: int, corrupt: bool = False) -> list[Path]:
 
 def _oracle(path: Path) -> np.ndarray:
     lf = io.read(path)
-    return reference.filter_fft(lf.data, PB(kernel_support(PB, lf.views)), lf.weight, linear=True)
+    return filter_reference(lf.data, PB, lf.weight, support=kernel_support(PB, lf.views))
 
 
 def _check_outputs(result_entries, corrupt: Path | None = None):

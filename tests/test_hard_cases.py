@@ -25,7 +25,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import gpulf
-from gpulf import _checks, backends, design, fir, hybrid, metrics, noise, ops, reference, simulate, tune
+from gpulf import _checks, backends, boundary, design, fir, hybrid, metrics, noise, ops, reference, simulate, tune
 from gpulf.backends import base, tiles
 from gpulf.errors import ParameterError, ResourceError
 
@@ -732,6 +732,8 @@ def test_hybrid_and_planner_every_method_against_the_oracle(shape):
         assert np.isfinite(y).all() and 0 <= y.min() and y.max() <= 1
         np.testing.assert_allclose(y, ref, atol=F32_TOL)
         np.testing.assert_array_equal(w == 0, wref == 0)
+    # gpulf.filter applies its angular boundary treatment (gpulf.boundary) on top
+    ref = boundary.filter_reference(x.astype(np.float64), HF, support=K, precision="double")
     for method in ("frequency", "hybrid", "spatial"):
         y = gpulf.filter(x, HF, method, support=K)
         np.testing.assert_allclose(y, ref, atol=F32_TOL, err_msg=method)

@@ -10,6 +10,7 @@ import json
 import subprocess
 import sys
 import tempfile
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -409,14 +410,106 @@ def test_read_views_property_any_grid_and_offsets(nt, ns, t0, s0, step, style):
 @pytest.mark.parametrize("name, number", [("lytro-flowers-1", 1), ("lytro-flowers-2", 2)])
 def test_lytro_folders(name, number):
     folder = data_folder(name)
-    lf = io.read(folder)
+    with pytest.warns(io.TransposedGridWarning, match="transpose=True"):
+        lf = io.read(folder)  # the default pattern takes RR_CC as t_s: transposed, and says so
     assert lf.shape == (10, 10, 256, 256, 3) and lf.data.dtype == np.float32
     assert lf.meta["t_values"] == list(range(1, 11)) == lf.meta["s_values"]
     # the position comes from RR_CC, not the zig-zagging running number
     f = next(folder.glob(f"IMG_{number:04d}_*_03_08.png"))
     assert np.allclose(lf.data[2, 7], io.srgb_decode(iio.imread(f) / 255.0), atol=1e-6)
-    explicit = io.read_views(folder, f"IMG_{number:04d}_{{n}}_{{t}}_{{s}}.png")
-    assert np.array_equal(explicit.data, lf.data)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", io.TransposedGridWarning)
+        right = io.read_views(folder, f"IMG_{number:04d}_{{n}}_{{s}}_{{t}}.png")  # RR is s
+        assert np.array_equal(io.read(folder, transpose=True).data, right.data)
+    assert np.array_equal(right.data[7, 2], lf.data[2, 7])
+
+
+def _best_shift(lf, t, s, t0, s0, size=96):
+    """Slope and error of the best alignment of view (t, s) onto (t0, s0) by a shift along u
+    (per step in s) or along v (per step in t), on a central patch: scipy.ndimage, nothing of
+    gpulf but the array, and only the definition "a point at slope m appears at
+    u0 + m (s - sc), v0 + m (t - tc)"."""
+    from scipy.ndimage import shift
+
+    nv, nu = lf.shape[2:4]
+    pad = 16
+    win = (slice(nv // 2 - size // 2 - pad, nv // 2 + size // 2 + pad),
+           slice(nu // 2 - size // 2 - pad, nu // 2 + size // 2 + pad))
+    inner = (slice(pad, -pad), slice(pad, -pad))
+    ref = lf[t0, s0][win][..., 1][inner]
+    view = lf[t, s][win][..., 1]
+    out = {}
+    for axis, k in (("u", s - s0), ("v", t - t0)):
+        if k == 0:
+            continue
+        errs = []
+        slopes = np.arange(-2, 2.001, 0.05)
+        for m in slopes:
+            off = (0, m * k) if axis == "u" else (m * k, 0)
+            errs.append(float(((shift(view, (-off[0], -off[1]), order=1)[inner] - ref) ** 2).mean()))
+        out[axis] = (float(slopes[int(np.argmin(errs))]), min(errs))
+    return out
+
+
+@pytest.mark.parametrize("name, number", [("lytro-flowers-1", 1), ("lytro-flowers-2", 2)])
+def test_lytro_parallax_runs_along_u_for_s_and_v_for_t(name, number):
+    """Read as IMG_000N_{n}_{s}_{t}.png: stepping s moves the image along u, stepping t along v
+    (the README's 0.5-0.7 px per view step); a misread grid would move them the other way."""
+    lf = io.read_views(data_folder(name), f"IMG_{number:04d}_{{n}}_{{s}}_{{t}}.png").data
+    along_s = _best_shift(lf, 4, 8, 4, 4)["u"]
+    along_t = _best_shift(lf, 8, 4, 4, 4)["v"]
+    assert 0.4 <= along_s[0] <= 0.8 and 0.4 <= along_t[0] <= 0.8
+    # the other axis aligns far worse: the same step explained as v (for s) or u (for t)
+    wrong_s = _best_shift(lf.swapaxes(0, 1), 8, 4, 4, 4)["v"]
+    wrong_t = _best_shift(lf.swapaxes(0, 1), 4, 8, 4, 4)["u"]
+    assert wrong_s[1] > 2 * along_s[1] and wrong_t[1] > 2 * along_t[1]
+
+
+def test_hci_parallax_runs_along_u_for_s_and_v_for_t(hci):
+    assert io.parallax.looks_transposed(io.parallax.parallax(hci.data)) is False
+    d = hci.meta["parallax"]
+    assert abs(d["along_s"][1]) > 2 * abs(d["along_s"][0]) and abs(d["along_t"][0]) > 2 * abs(d["along_t"][1])
+
+
+def test_transposed_grid_is_detected_and_fixed(tmp_path):
+    from gpulf import simulate
+
+    lf = simulate.plane_lf((3, 5, 48, 48), 0.9, seed=3)  # stepping s moves u, t moves v
+    d = tmp_path / "views"
+    d.mkdir()
+    for t in range(3):
+        for s in range(5):  # names give the column first: the reader sees the grid transposed
+            io.write_image(d / f"view_{s}_{t}.png", lf[t, s], srgb=False)
+    with pytest.warns(io.TransposedGridWarning, match="--transpose"):
+        bad = io.read_views(d, "view_{t}_{s}.png", linear=False)
+    assert bad.shape[:2] == (5, 3)
+    p = io.parallax.parallax(bad.data)
+    assert abs(p.along_s[0]) > 1.5 and abs(p.along_t[1]) > 3  # s moves v (2 steps), t moves u (4 steps)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", io.TransposedGridWarning)
+        good = io.read_views(d, "view_{t}_{s}.png", linear=False, transpose=True)
+        again = io.read(d, pattern="view_{t}_{s}.png", linear=False, transpose=True)
+    assert good.shape[:2] == (3, 5) and good.meta["transposed"]
+    assert np.array_equal(good.data, again.data)
+    np.testing.assert_allclose(good.data[..., 0], lf, atol=1 / 255)
+    # a flat scene (no parallax) or unrelated views never warn
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", io.TransposedGridWarning)
+        assert io.parallax.looks_transposed(io.parallax.parallax(simulate.plane_lf((3, 5, 48, 48), 0, seed=3))) is None
+        noise = np.random.default_rng(0).random((3, 4, 40, 40))
+        assert io.parallax.looks_transposed(io.parallax.parallax(noise)) is None
+
+
+def test_transpose_applies_to_every_reader(tmp_path):
+    from gpulf import simulate
+
+    lf = simulate.plane_lf((3, 4, 32, 32, 1), 0.8, seed=1)
+    f = io.write(tmp_path / "lf.npz", lf)
+    with pytest.warns(io.TransposedGridWarning):  # a right grid transposed looks transposed
+        t = io.read(f, transpose=True)
+    assert t.shape == (4, 3, 32, 32, 1) and np.array_equal(t.data, lf.swapaxes(0, 1)) and t.meta["transposed"]
+    with pytest.raises(ParameterTypeError, match="transpose"):
+        io.read(f, transpose="yes")
 
 
 @pytest.fixture(scope="module")

@@ -80,9 +80,10 @@ def _run_and_signal(argv, folder: Path, name: str, sig, delay: float, timeout: f
 
 
 ARGV = {
-    # hybrid streams into an .npy memmap for the whole run
+    # hybrid streams into an .npy memmap for the whole run (zero angular padding: the other
+    # boundary treatments filter an extended copy on disk and write the output at the end)
     "out.npy": lambda inp: ["filter", str(inp), "out.npy", "--hyperfan", "0", "1", "--method", "hybrid",
-                            "--memory-limit", "60MB"],
+                            "--memory-limit", "60MB", "--boundary", "zero"],
     # the frequency method writes an .npz at the end
     "out.npz": lambda inp: ["filter", str(inp), "out.npz", "--hyperfan", "0", "1", "--method", "frequency"],
     # simulate renders, then writes the .npz

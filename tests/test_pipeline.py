@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from gpulf import LightField, design, io, reference
+from gpulf.boundary import filter_reference
 from gpulf.errors import ParameterError, ParameterTypeError
 from gpulf.fir import kernel_support
 from gpulf.pipeline import FilterSpec, process, run
@@ -44,7 +45,7 @@ def test_spec_validation():
 @pytest.mark.parametrize("method", ["frequency", "hybrid", "spatial"])
 def test_linear_methods_equal_the_reference(lf, method):
     K = kernel_support(PB, lf.views)
-    want, wwant = reference.filter_fft(lf.data, PB(K), lf.weight, linear=True, return_weight=True)
+    want, wwant = filter_reference(lf.data, PB, lf.weight, support=K, return_weight=True)  # gpulf.filter's
     out, rec = run(lf, FilterSpec(passband=PB.to_dict(), method=method, backend="numpy"))
     np.testing.assert_allclose(out.data, want, atol=1e-5)
     np.testing.assert_allclose(out.weight, wwant, atol=1e-5)
@@ -75,7 +76,7 @@ def test_process_writes_npz_npy_and_png(lf, tmp_path):
     rec = process(src, tmp_path / "out.npz", spec)
     back = io.read(tmp_path / "out.npz")
     K = kernel_support(PB, lf.views)
-    want = reference.filter_fft(lf.data, PB(K), lf.weight, linear=True)
+    want = filter_reference(lf.data, PB, lf.weight, support=K)
     np.testing.assert_allclose(back.data, want, atol=1e-5)
     assert back.meta["gpulf_filter"]["passband"] == PB.to_dict() and rec["output"].endswith("out.npz")
     process(src, tmp_path / "out.npy", spec)  # streamed block by block into the memmap

@@ -79,7 +79,7 @@ def read_options(args: argparse.Namespace, inputs: Iterable[str]) -> dict:
 def add_filter_options(parser: argparse.ArgumentParser, required: bool = True) -> None:
     """Add the passband choice (``--hyperfan S1 S2`` | ``--plane S`` | ``--dualfan S1 S2`` |
     ``--hypercone`` | ``--gaussian``) and its parameters (``--bw``, ``--hypercone-bw``,
-    ``--hypercone-method``, ``--rolloff``, ``--order``)."""
+    ``--hypercone-method``, ``--rolloff``, ``--order``, ``--spatial-bw``)."""
     g = parser.add_argument_group("passband")
     kind = g.add_mutually_exclusive_group(required=required)
     kind.add_argument("--hyperfan", nargs=2, type=float, metavar=("SLOPE1", "SLOPE2"),
@@ -99,6 +99,9 @@ def add_filter_options(parser: argparse.ArgumentParser, required: bool = True) -
     g.add_argument("--rolloff", choices=("gaussian", "butter"), default=None,
                    help="passband edge: gaussian (default) or butter (Butterworth)")
     g.add_argument("--order", type=float, default=None, help="with --rolloff butter: the order (default 3)")
+    g.add_argument("--spatial-bw", type=float, default=None, metavar="BW",
+                   help="spatial band: also attenuate spatial frequencies beyond BW cycles/sample (-3 dB), "
+                        "any passband; with --auto: held at BW (default: --auto tunes it)")
 
 
 def _given(args: argparse.Namespace, name: str) -> bool:
@@ -124,6 +127,8 @@ def passband_from_args(args: argparse.Namespace) -> Passband | None:
     opts = {"rolloff": args.rolloff or DEFAULTS["rolloff"]}
     if opts["rolloff"] == "butter":
         opts["order"] = DEFAULTS["order"] if args.order is None else args.order
+    if _given(args, "spatial_bw"):
+        opts["spatial_bw"] = args.spatial_bw
     method = args.hypercone_method or DEFAULTS["hypercone_method"]
     bw = args.bw
     if args.hyperfan is not None:
@@ -164,6 +169,13 @@ def add_method_options(parser: argparse.ArgumentParser, *, batch: bool = False) 
     g.add_argument("--engine", default=None, choices=("scipy", "numpy", "cupy", "pyvkfft"),
                    help="frequency, hybrid (and auto): FFT engine (cupy, pyvkfft: on a GPU)")
     g.add_argument("--no-clamp", action="store_true", help="keep values outside [0, 1]")
+    g.add_argument("--boundary", default=None, choices=("slope", "reflect", "zero"),
+                   help="what the filter reads beyond the edge views: slope (default) mirrors them along the "
+                        "passband's central slope, reflect mirrors them, zero pads (about 4x faster, blurs "
+                        "the edge views); not with --method circular, which wraps around")
+    parser.add_argument("--transpose", action="store_true",
+                        help="swap the input's camera rows and columns (t and s), for sources that name the "
+                             "column first (gpulf warns when the views look transposed)")
     b = parser.add_argument_group("backscatter (turbid media)")
     b.add_argument("--backscatter", choices=("before", "after"), default=None,
                    help="remove the low-frequency veil before or after filtering")

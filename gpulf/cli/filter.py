@@ -51,6 +51,8 @@ def spec_from_args(args: argparse.Namespace):
             raise ParameterError("--auto chooses the bandwidths: drop --bw / --hypercone-bw")
         auto = "hyperfan" if pb is None else pb.kind
         fixed = None if pb is None else {k: v for k, v in pb.params.items() if k.startswith("slope")} or None
+        if getattr(args, "spatial_bw", None) is not None:  # held; else --auto tunes the spatial band
+            fixed = {**(fixed or {}), "spatial_bw": args.spatial_bw}
         pb = None
     keep = args.keep
     if keep is not None and keep > 1:
@@ -61,6 +63,7 @@ def spec_from_args(args: argparse.Namespace):
         passband=None if pb is None else pb.to_dict(), auto=auto, fixed=fixed, method=args.method,
         memory_limit=args.memory_limit, taps=keep, backend=args.backend, device=args.device, engine=args.engine,
         backscatter=args.backscatter, clamp=not args.no_clamp,
+        boundary=args.boundary, transpose=args.transpose,
         **({} if args.backscatter_sigma is None else {"backscatter_sigma": args.backscatter_sigma}),
     )
 

@@ -39,6 +39,9 @@ from .grid import compile_pattern
 from .images import IMAGE_SUFFIXES, read_image, write_image
 from .mat import read_mat
 from .npz import FORMAT_VERSION, atomic_npy, read_npy, read_npz, weight_path, write_npz
+from .parallax import TransposedGridWarning
+from .parallax import check as _check_parallax
+from .parallax import transpose as _swap_grid
 from .pfm import read_pfm
 from .raw import RAW_SUFFIXES, read_raw
 from .srgb import srgb_decode, srgb_encode
@@ -47,7 +50,7 @@ from .views import DEFAULT_PATTERNS, HCI_PATTERN, read_hci, read_views
 __all__ = [
     "read", "write", "read_views", "read_hci", "read_eslf", "read_mat", "read_raw", "read_npz",
     "read_npy", "write_npz", "write_image", "read_image", "read_pfm", "atomic_npy", "weight_path",
-    "srgb_encode", "srgb_decode", "DEFAULT_PATTERNS", "FORMAT_VERSION", "reader_options",
+    "srgb_encode", "srgb_decode", "DEFAULT_PATTERNS", "FORMAT_VERSION", "reader_options", "TransposedGridWarning",
 ]
 
 
@@ -92,7 +95,7 @@ def _reader(p: Path):
     )
 
 
-def read(path: str | os.PathLike, **opts) -> LightField:
+def read(path: str | os.PathLike, *, transpose: bool = False, **opts) -> LightField:
     """Read a light field, choosing the reader from the path.
 
     - a folder: HCI benchmark views (``input_CamKKK.png``) -> :func:`read_hci`; only RAW
@@ -105,6 +108,11 @@ def read(path: str | os.PathLike, **opts) -> LightField:
     Parameters
     ----------
     path : path-like
+    transpose : bool
+        Swap the camera grid's rows and columns (``t`` and ``s``), for sources that store the
+        column first. Every reader's result is checked for a transposed grid from the views
+        themselves (:mod:`gpulf.io.parallax`) and a
+        :class:`~gpulf.io.parallax.TransposedGridWarning` names this fix.
     **opts
         Options of the chosen reader (e.g. ``pattern=``, ``out=``, ``lenslet_size=``).
 
@@ -118,8 +126,17 @@ def read(path: str | os.PathLike, **opts) -> LightField:
     p = Path(path)
     reader = _reader(_existing(p))
     public = read_raw if reader is _read_manifest else reader  # whose options apply
-    _checks.no_unknown(public.__name__, opts, reader_options(p))
-    return reader(p, **opts)
+    options = reader_options(p)
+    _checks.no_unknown(public.__name__, opts, options)
+    transpose = _checks.boolean("transpose", transpose)
+    if "transpose" in options:  # the folder readers transpose the grid of files (and check it)
+        return reader(p, transpose=transpose, **opts)
+    lf = reader(p, **opts)
+    if transpose:
+        weight = None if lf.weight is None else _swap_grid(lf.weight)
+        lf = LightField(_swap_grid(lf.data), weight, lf.geometry, {**lf.meta, "transposed": True})
+    _check_parallax(lf.data, str(p))
+    return lf
 
 
 def _existing(p: Path) -> Path:

@@ -15,6 +15,7 @@ from ..lightfield import LightField
 from ._stream import Loader, check_out, stream_grid
 from .grid import ViewGrid, find_grid
 from .images import IMAGE_SUFFIXES, decode_image, read_image
+from .parallax import check as _check_parallax
 from .pfm import read_pfm
 
 __all__ = ["read_views", "read_hci", "DEFAULT_PATTERNS", "HCI_PATTERN"]
@@ -43,6 +44,7 @@ def read_views(
     channels: int | None = None,
     alpha: str = "weight",
     grid: Sequence[int] | None = None,
+    transpose: bool = False,
 ) -> LightField:
     """Read a folder of view images, one view at a time, into a light field.
 
@@ -70,13 +72,20 @@ def read_views(
         alpha 0 marks a missing sample. ``"drop"`` ignores it.
     grid : (Nt, Ns), optional
         The grid size for a ``{k}`` pattern (default: square).
+    transpose : bool
+        Swap the grid's rows and columns: the view the pattern places at ``(t, s)`` goes to
+        ``(s, t)``. For folders whose names give the column first. After reading, the
+        parallax across the grid is measured (:mod:`gpulf.io.parallax`): when stepping ``s``
+        moves the image along ``v`` a :class:`~gpulf.io.parallax.TransposedGridWarning`
+        names this fix.
 
     Returns
     -------
     LightField
         ``data`` (Nt, Ns, Nv, Nu, C) float32 (a memory map with ``out=`` a path); ``meta``
         holds ``source``, ``pattern``, ``files`` (names, [t][s]), ``t_values`` and
-        ``s_values`` (the indices found in the names) and ``linear``.
+        ``s_values`` (the indices found in the names), ``linear``, ``transposed`` and
+        ``parallax`` (the measured displacements, pixels).
 
     Raises
     ------
@@ -89,13 +98,23 @@ def read_views(
     alpha = _checks.choice("alpha", alpha, ("weight", "drop"))
     if channels is not None and (isinstance(channels, bool) or channels not in (1, 3)):
         raise ParameterError(f"channels must be None, 1 or 3, got {channels!r}")
+    transpose = _checks.boolean("transpose", transpose)
     check_out(out)
     views = find_grid(folder, pattern, DEFAULT_PATTERNS, IMAGE_SUFFIXES, grid)
-    return _read_grid(views, Path(folder), linear, out, channels, alpha)
+    return _read_grid(views, Path(folder), linear, out, channels, alpha, transpose)
 
 
-def _read_grid(views: ViewGrid, folder: Path, linear, out, channels, alpha) -> LightField:
+def _transposed(views: ViewGrid) -> ViewGrid:
+    """The grid with rows and columns swapped."""
+    files = tuple(zip(*views.files))
+    return ViewGrid(files=files, t_values=views.s_values, s_values=views.t_values, pattern=views.pattern)
+
+
+def _read_grid(views: ViewGrid, folder: Path, linear, out, channels, alpha, transpose: bool) -> LightField:
+    if transpose:
+        views = _transposed(views)
     data, weight = stream_grid(views, _view_loader(linear, channels, alpha), out, f"reading {folder.name}")
+    p = _check_parallax(data, str(folder))
     meta = {
         "source": str(folder),
         "pattern": views.pattern,
@@ -103,6 +122,8 @@ def _read_grid(views: ViewGrid, folder: Path, linear, out, channels, alpha) -> L
         "t_values": list(views.t_values),
         "s_values": list(views.s_values),
         "linear": linear,
+        "transposed": transpose,
+        "parallax": {"along_s": p.along_s, "along_t": p.along_t},
     }
     return LightField(data, weight, meta=meta)
 
@@ -127,6 +148,7 @@ def read_hci(
     linear: bool = True,
     out: str | os.PathLike | np.ndarray | None = None,
     alpha: str = "weight",
+    transpose: bool = False,
 ) -> LightField:
     """Read a scene folder of the HCI 4D Light Field Benchmark (Honauer et al., ACCV 2016).
 
@@ -137,8 +159,8 @@ def read_hci(
     Parameters
     ----------
     folder : path-like
-    linear, out, alpha :
-        As for :func:`read_views`.
+    linear, out, alpha, transpose :
+        As for :func:`read_views` (the parallax check included).
 
     Returns
     -------
@@ -152,12 +174,13 @@ def read_hci(
     folder = Path(folder)
     linear = _checks.boolean("linear", linear)
     alpha = _checks.choice("alpha", alpha, ("weight", "drop"))
+    transpose = _checks.boolean("transpose", transpose)
     check_out(out)
     params = _read_cfg(folder / "parameters.cfg")
     cams = params.get("extrinsics", {})
     grid = (cams["num_cams_y"], cams["num_cams_x"]) if {"num_cams_x", "num_cams_y"} <= set(cams) else None
     views = find_grid(folder, HCI_PATTERN, (), None, grid)
-    lf = _read_grid(views, folder, linear, out, None, alpha)
+    lf = _read_grid(views, folder, linear, out, None, alpha, transpose)
     if params:
         lf.meta["parameters"] = params
     disp_file = folder / "gt_disp_lowres.pfm"
