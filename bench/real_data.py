@@ -1,44 +1,41 @@
-"""Volumetric focus on real light fields: five passband families side by side, tuned two ways.
+"""Volumetric focus on real and synthetic light fields: the hyperfan family against the planar
+passband, the 4D Gaussian and BM3D, every linear filter tuned without ground truth.
 
-Inputs (``../shared/data``, see its README; the script exits with a message when absent):
-the two Lytro captures ``lytro-flowers-1`` and ``lytro-flowers-2`` (10x10x256x256x3, read
-with :func:`gpulf.io.read_views`; slope range -0.5..0.6 pixels per view, the README's local
-estimates) and the HCI scene ``hci-antinous`` (9x9x512x512x3, :func:`gpulf.io.read_hci`),
-cropped to its central ``--hci-crop`` pixels (default 256x256, to keep the run short), with
-the slope range from its ground truth (gpulf slope = -HCI disparity; 1st..99th percentile
-over the crop).
+Inputs (real ones from ``../shared/data``, see its README; absent ones are skipped with a note):
 
-Degradations, through :func:`gpulf.simulate.apply_effects`:
+- ``lytro-flowers-1``, ``lytro-flowers-2``: first-generation Lytro captures, 10x10 views, read
+  as ``IMG_000N_{n}_{s}_{t}.png`` (the ``RR`` field steps ``s``: the README's measurement and
+  tests/test_io.py), central ``--crop`` pixels (default 128), RGB;
+- ``hci-antinous``: the HCI benchmark scene, 9x9 views, central ``--crop`` pixels, RGB;
+- ``layers``, ``tilted``, ``occluder``: the synthetic scenes of bench/tuning.py at 9x9x96x96,
+  grey (three textured planes at slopes 0, 0.7 and 1.4; a plane tilted from -0.5 to 1.5; the
+  three planes behind an occluder at -1.5).
 
-- ``gaussian``: white Gaussian noise of sigma 10**(-14/20) = 0.2 (input PSNR 14 dB),
-  scored against the capture;
-- ``lowlight``: the camera of the paper's Fig. 14 with the parameters :data:`LOWLIGHT` (shot
-  and read noise, gain, salt and pepper, then 6-bit quantization; milder than the
-  ``gpulf/scenes/lowlight.toml`` scene, which is at the paper's severity). The camera's output has mean ``gain x`` (up to saturation), so it is fed
-  ``capture / gain`` (``photons / gain`` electrons at the capture's full scale) and its
-  output, of the capture's mean, is scored against the capture like the other setting.
+Each is degraded by white Gaussian noise at input PSNR 20, 14 and 10 dB (sigma 0.1, 0.2,
+0.316; ``--levels``) and scored against the noise-free light field (for the Lytro captures the
+capture itself, with its own noise and demosaicing artefacts).
 
-Filters: plane, dual-fan, hypercone, hyperfan and 4D Gaussian passbands
-(:mod:`gpulf.design`) applied by :func:`gpulf.reference.filter_fft` (circular, passband
-at the light field's size, output clamped to [0, 1]). Each family is tuned twice with
-:mod:`gpulf.tune`: ``sure`` (:func:`gpulf.tune.auto`: SURE, noise estimated from the noisy
-data, Gaussian or Poisson-Gaussian model; no ground truth) and ``oracle``
-(:func:`gpulf.tune.oracle`: the least true squared error against the reference over the
-same search space, the fair upper bound of each family). Both search slopes too, starting
-from the data's slope range. Note that both minimise the error over the whole 4D light
-field while the scores below are on the centre view.
+Filters, each tuned by :func:`gpulf.tune.auto` (SURE with the noise level and slope range
+estimated from the noisy light field: no ground truth) and applied by :func:`gpulf.filter`
+(frequency method, the default angular boundary ``slope``, output clamped to [0, 1]):
 
-Metrics: PSNR (peak 1) and SSIM (:mod:`gpulf.metrics`) of the centre view against the
-reference. The Lytro reference is itself a capture, with its own noise and demosaicing
-artefacts: a score measures closeness to it, not to the true scene, and saturates once the
-filtered image is as close as the capture's own noise allows. The HCI scene is rendered,
-so its reference is clean. Times are wall seconds on this machine, and as a ratio to the
-planar filter of the same light field in the same run.
+- ``hyperfan``: the hyperfan with its spatial band tuned (``spatial_bw``; none where none is
+  better);
+- ``hyperfan-nb``: the hyperfan without a spatial band (the toolbox's passband);
+- ``plane``: the planar passband, spatial band tuned;
+- ``gaussian``: the 4D Gaussian lowpass (one isotropic bandwidth), the paper's baseline;
+- ``bm3d``: BM3D (the ``bm3d`` package, ``bm3d_rgb`` or ``bm3d``) on each view separately with
+  the noise level the tuner estimated: the non-linear single-image denoiser a user would try
+  instead. BM3D treats every view alike, so its error per view does not depend on the view;
+  to keep the run short it runs on ``--bm3d-views`` views (default: every other view in t
+  and s, corners and centre included) and its "all views" PSNR is over those.
 
-Writes ``bench/results/real_data-<machine>.csv``, ``.json`` and ``.md`` (the markdown is
-also printed; ``-quick`` and ``-partial`` are appended to ``<machine>`` for small runs) and
-one contact sheet per light field and setting, ``real_data-<machine>-<light field>-<setting>.png``:
-reference, input and the five SURE-tuned outputs (centre view, sRGB), labelled with their PSNR.
+Metrics: PSNR (peak 1) over all views and of the centre view. Times are wall seconds on this
+machine: ``tune`` the whole tune.auto call, ``filter`` one gpulf.filter call, ``bm3d`` per view.
+
+Writes ``bench/results/real_data-<machine>.csv``, ``.json`` and ``.md`` (printed too;
+``-quick``/``-partial`` appended for small runs) and one contact sheet per light field at 14 dB,
+``real_data-<machine>-<light field>.png``: reference, input, the filters' centre views.
 """
 
 from __future__ import annotations
@@ -46,6 +43,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import os
 import subprocess
 import sys
 import time
@@ -60,199 +58,218 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 from _common import machine  # noqa: E402  (the benchmarks' shared machine description)
 from _common import slug as machine_slug  # noqa: E402
+from tuning import scenes as synthetic_scenes  # noqa: E402  (the tuning benchmark's scenes)
 
-from gpulf import figures, io, metrics, reference, tune  # noqa: E402
-from gpulf import simulate as sm  # noqa: E402
+import gpulf  # noqa: E402
+from gpulf import figures, io, metrics, simulate, tune  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data"
-FAMILIES = ("plane", "dualfan", "hypercone", "hyperfan", "gaussian")
-SETTINGS = ("gaussian", "lowlight")
-#: The low-light camera chain of the ``lowlight`` setting (about 25 electrons per sample).
-LOWLIGHT = [{"type": "lowlight", "photons": 200, "read_noise": 3.0, "gain": 4.0, "salt_pepper": 0.005},
-            {"type": "quantise", "levels": 64}]
-TUNINGS = ("sure", "oracle")
-SIGMA_14DB = 10 ** (-14 / 20)
-LYTRO_SLOPES = (-0.5, 0.6)
-NAMES = ("lytro-flowers-1", "lytro-flowers-2", "hci-antinous")
+FILTERS = ("hyperfan", "hyperfan-nb", "plane", "gaussian", "bm3d")
+LINEAR = {"hyperfan": ("hyperfan", True), "hyperfan-nb": ("hyperfan", False), "plane": ("plane", True),
+          "gaussian": ("gaussian", False)}
+LEVELS = (20.0, 14.0, 10.0)
+REAL = ("lytro-flowers-1", "lytro-flowers-2", "hci-antinous")
+SYNTHETIC = ("layers", "tilted", "occluder")
+NAMES = REAL + SYNTHETIC
 
 
 @dataclass
-class Capture:
+class Case:
     name: str
-    data: np.ndarray  # (Nt, Ns, Nv, Nu, 3) float32, linear
-    slopes: tuple[float, float]  # pixels per view step, ascending
+    kind: str  # "real" or "synthetic"
+    data: np.ndarray  # clean (reference), (Nt, Ns, Nv, Nu, C) float32
     note: str
 
 
-def _centre_crop(nv: int, nu: int, size: int) -> tuple[slice, slice]:
-    """The central ``size x size`` pixels (all of an axis shorter than that; 0: everything)."""
-    sv, su = (min(size, nv), min(size, nu)) if size else (nv, nu)
-    return slice((nv - sv) // 2, (nv - sv) // 2 + sv), slice((nu - su) // 2, (nu - su) // 2 + su)
+def _centre_crop(x: np.ndarray, size: int) -> np.ndarray:
+    nv, nu = x.shape[2:4]
+    sv, su = min(size, nv), min(size, nu)
+    v0, u0 = (nv - sv) // 2, (nu - su) // 2
+    return np.ascontiguousarray(x[:, :, v0:v0 + sv, u0:u0 + su])
 
 
-def load(data: Path, names, hci_crop: int, crop: int | None) -> list[Capture]:
-    """The light fields ``names``, optionally cropped to ``crop`` pixels (``--quick``)."""
+def load(data: Path, names, crop: int, synth_size: int) -> list[Case]:
     out = []
-    for name in [n for n in names if n.startswith("lytro")]:
-        x = io.read_views(data / name).data
-        cv, cu = _centre_crop(*x.shape[2:4], crop or 0)
-        out.append(Capture(name, np.ascontiguousarray(x[:, :, cv, cu]), LYTRO_SLOPES,
-                           "slopes: README's local estimates"))
-    if "hci-antinous" not in names:
-        return out
-    hci = io.read_hci(data / "hci-antinous")
-    cv, cu = _centre_crop(*hci.shape[2:4], crop or hci_crop)
-    gt = hci.meta["slopes"][cv, cu]
-    lo, hi = (float(p) for p in np.percentile(gt, [1, 99]))
-    out.append(Capture("hci-antinous", np.ascontiguousarray(hci.data[:, :, cv, cu]), (lo, hi),
-                       f"crop {gt.shape[0]}x{gt.shape[1]}; slopes: ground truth P1..P99"))
+    for name in names:
+        if name.startswith("lytro"):
+            if not (data / name).is_dir():
+                print(f"real_data: {data / name} absent, skipped", file=sys.stderr)
+                continue
+            number = int(name[-1])
+            x = io.read_views(data / name, f"IMG_{number:04d}_{{n}}_{{s}}_{{t}}.png").data
+            out.append(Case(name, "real", _centre_crop(x, crop), f"Lytro capture, RR is s, crop {crop}"))
+        elif name == "hci-antinous":
+            if not (data / name).is_dir():
+                print(f"real_data: {data / name} absent, skipped", file=sys.stderr)
+                continue
+            out.append(Case(name, "real", _centre_crop(io.read_hci(data / name).data, crop), f"HCI, crop {crop}"))
+        else:
+            spec = synthetic_scenes(9, synth_size)[name]
+            out.append(Case(name, "synthetic", simulate.render(spec).clean.astype(np.float32),
+                            f"bench/tuning.py scene, 9x9x{synth_size}x{synth_size}"))
     return out
 
 
-def degrade(x: np.ndarray, setting: str, seed: int) -> tuple[np.ndarray, dict]:
-    """The noisy light field of one setting, and what was done (the reference is ``x``)."""
-    if setting == "gaussian":
-        effects = [{"type": "gaussian", "sigma": SIGMA_14DB}]
-        return sm.apply_effects(x, effects, seed), {"effects": effects}
-    effects = LOWLIGHT
-    params = effects[0]
-    # the camera sees capture / gain, so that its gained output has the capture's mean
-    dim = x / np.float32(params["gain"])
-    return sm.apply_effects(dim, effects, seed), {
-        "effects": effects, "exposure": 1.0 / params["gain"],
-        "mean_electrons": float(params["photons"] * dim.mean(dtype=np.float64))}
+def _psnr(a: np.ndarray, b: np.ndarray) -> float:
+    return float(metrics.psnr(a, b))
 
 
-def scores(out: np.ndarray, ref: np.ndarray) -> tuple[float, float]:
-    a, b = metrics.central_view(out), metrics.central_view(ref)
-    return metrics.psnr(a, b), metrics.ssim(a, b)
+def _scores(out: np.ndarray, ref: np.ndarray) -> dict:
+    return {"psnr": _psnr(out, ref), "psnr_cv": _psnr(metrics.central_view(out), metrics.central_view(ref))}
 
 
-def _timed(fn, *args, repeat: int):
-    """(best wall time of ``repeat`` calls, the result): the minimum is the least disturbed
-    by other work on a shared machine."""
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn(*args)
-        best = min(best, time.perf_counter() - t0)
-    return best, out
+def _bm3d_views(nt: int, ns: int, which: str) -> list[tuple[int, int]]:
+    if which == "all":
+        return [(t, s) for t in range(nt) for s in range(ns)]
+    sub = {(t, s) for t in range(0, nt, 2) for s in range(0, ns, 2)}
+    sub |= {(t, ns - 1) for t in range(0, nt, 2)} | {(nt - 1, s) for s in range(0, ns, 2)} | {(nt - 1, ns - 1)}
+    sub.add(((nt - 1) // 2, (ns - 1) // 2))
+    return sorted(sub)
 
 
-def run_setting(cap: Capture, setting: str, args) -> tuple[list[dict], dict, np.ndarray]:
-    ref = cap.data
-    noisy, info = degrade(ref, setting, args.seed)
-    in_psnr, in_ssim = scores(noisy, ref)
-    model = "gaussian" if setting == "gaussian" else "poisson-gaussian"
-    rows, images = [], {}
-    for family in FAMILIES:
-        for tuning in TUNINGS:
+def bm3d_per_view(noisy: np.ndarray, ref: np.ndarray, sigma: float, which: str) -> dict:
+    """BM3D on each chosen view: PSNR over those views and of the centre view, seconds per view."""
+    try:
+        import bm3d
+    except ImportError:
+        return {"skipped": "the bm3d package is not installed (pip install 'gpulf[bench]')"}
+    nt, ns = noisy.shape[:2]
+    views = _bm3d_views(nt, ns, which)
+    err, n = 0.0, 0
+    cv = ((nt - 1) // 2, (ns - 1) // 2)
+    t0 = time.perf_counter()
+    centre = None
+    for t, s in views:
+        img = noisy[t, s].astype(np.float64)
+        den = bm3d.bm3d_rgb(img, sigma) if img.shape[-1] == 3 else bm3d.bm3d(img[..., 0], sigma)[..., None]
+        den = np.clip(den, 0, 1)
+        e = float(((den - ref[t, s]) ** 2).sum())
+        err, n = err + e, n + den.size
+        if (t, s) == cv:
+            centre = den
+    per_view = (time.perf_counter() - t0) / len(views)
+    return {"psnr": float(10 * np.log10(n / err)), "psnr_cv": _psnr(centre, ref[cv]), "views": len(views),
+            "bm3d_s_per_view": per_view, "centre": centre}
+
+
+def run_case(case: Case, level: float, args) -> tuple[list[dict], dict]:
+    ref = case.data
+    sigma = 10 ** (-level / 20)
+    noisy = (ref + sigma * np.random.default_rng(args.seed).standard_normal(ref.shape)).astype(np.float32)
+    base = {"light_field": case.name, "kind": case.kind, "level": level, "sigma": sigma,
+            "shape": "x".join(map(str, ref.shape)), "input": _scores(noisy, ref)}
+    rows, images = [], {"reference": metrics.central_view(ref), "input": metrics.central_view(noisy)}
+    est_sigma = None
+    for name in args.filters:
+        if name == "bm3d":
+            res = bm3d_per_view(noisy, ref, est_sigma if est_sigma is not None else tune.estimate_sigma(noisy),
+                                args.bm3d_views)
+            if "skipped" in res:
+                print(f"  {case.name} {level:g} dB bm3d: {res['skipped']}", flush=True)
+                continue
+            images[name] = res.pop("centre")
+            rows.append({**base, "filter": name, "psnr": res["psnr"], "psnr_cv": res["psnr_cv"],
+                         "time_s": res["bm3d_s_per_view"], "bm3d_views": res["views"], "params": {"sigma": est_sigma}})
+        else:
+            family, spatial = LINEAR[name]
             t0 = time.perf_counter()
-            if tuning == "sure":
-                res = tune.auto(noisy, family=family, noise_model=model, slopes=cap.slopes)
-            else:
-                res = tune.oracle(noisy, ref, family=family, slopes=cap.slopes, search=args.oracle_search)
+            res = tune.auto(noisy, family, spatial=spatial)
             t_tune = time.perf_counter() - t0
-            t_design, H = _timed(res.passband, noisy.shape, repeat=args.repeat)
-            t_filter, out = _timed(reference.filter_fft, noisy, H, repeat=args.repeat)
-            psnr, ssim = scores(out, ref)
-            rows.append({
-                "light_field": cap.name, "setting": setting, "family": family, "tuning": tuning,
-                "psnr": psnr, "ssim": ssim, "input_psnr": in_psnr, "input_ssim": in_ssim,
-                "params": {k: round(float(v), 5) if isinstance(v, float) else v for k, v in res.params.items()},
-                "predicted_mse_4d": res.predicted_mse, "sigma": [round(s, 5) for s in res.sigma],
-                "tune_s": t_tune, "design_s": t_design, "filter_s": t_filter,
-            })
-            if tuning == "sure":
-                images[family] = (metrics.central_view(out), psnr)
-            print(f"  {cap.name} {setting} {family:9s} {tuning:6s} {psnr:6.2f} dB  SSIM {ssim:.3f}  "
-                  f"tune {t_tune:5.1f} s  filter {t_filter:5.2f} s  {res.passband.describe()}", flush=True)
-    plane = {r["tuning"]: r for r in rows if r["family"] == "plane"}
-    for r in rows:
-        r["design_vs_plane"] = r["design_s"] / plane[r["tuning"]]["design_s"]
-        r["filter_vs_plane"] = r["filter_s"] / plane[r["tuning"]]["filter_s"]
-    tiles = [metrics.central_view(ref), metrics.central_view(noisy)] + [images[f][0] for f in FAMILIES]
-    labels = ["reference (capture)", f"input {in_psnr:.2f} dB"] + [f"{f} SURE {images[f][1]:.2f} dB" for f in FAMILIES]
-    scale = max(1, 192 // tiles[0].shape[1])  # room for the labels on --quick's small views
-    sheet = figures.contact_sheet(tiles, labels, columns=len(tiles), scale=scale, text_scale=1)
-    info = {**info, "input_psnr": in_psnr, "input_ssim": in_ssim, "shape": list(noisy.shape)}
-    return rows, info, sheet
+            est_sigma = res.noise.rms_sigma if res.noise is not None else est_sigma
+            t0 = time.perf_counter()
+            out = gpulf.filter(noisy, res.passband, method="frequency")
+            t_filter = time.perf_counter() - t0
+            sc = _scores(out, ref)
+            images[name] = metrics.central_view(out)
+            rows.append({**base, "filter": name, **sc, "tune_s": t_tune, "time_s": t_filter,
+                         "params": res.params, "on_bound": res.on_bound, "predicted_psnr": res.predicted_psnr,
+                         "sigma_est": est_sigma, "slopes_est": None if res.slopes is None else list(res.slopes.range)})
+        r = rows[-1]
+        print(f"  {case.name:16s} {level:4.0f} dB  {name:11s} all {r['psnr']:6.2f}  centre {r['psnr_cv']:6.2f}  "
+              f"(input {base['input']['psnr']:5.2f})  {r['time_s']:6.2f} s  "
+              f"{json.dumps(r.get('params'), default=str)} {r.get('on_bound') or ''}", flush=True)
+    return rows, images
+
+
+def _sheet(images: dict, rows: list[dict]):
+    names = ["reference", "input"] + [r["filter"] for r in rows if r["filter"] in images]
+    labels = ["reference", f"input {rows[0]['input']['psnr_cv']:.2f} dB"] + [
+        f"{r['filter']} {r['psnr_cv']:.2f} dB" for r in rows if r["filter"] in images]
+    tiles = [images[n] for n in names]
+    scale = max(1, 192 // tiles[0].shape[1])
+    return figures.contact_sheet(tiles, labels, columns=len(tiles), scale=scale, text_scale=1)
 
 
 def provenance() -> dict:
-    """The commit and the digests of the tuning sources (uncommitted work changes results).
-
-    Call it at the start: the modules imported then are what the run uses."""
+    """The commit and the digests of the sources the results depend on."""
     head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
-    digests = {f: hashlib.sha256((ROOT / "gpulf" / f).read_bytes()).hexdigest()[:12] for f in ("tune.py", "noise.py")}
-    return {"git_head": head.stdout.strip() or None, "sha256": digests}
+    dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "gpulf"], capture_output=True, text=True)
+    files = ("tune.py", "noise.py", "design.py", "boundary.py", "planner.py")
+    digests = {f: hashlib.sha256((ROOT / "gpulf" / f).read_bytes()).hexdigest()[:12] for f in files}
+    return {"git_head": head.stdout.strip() or None, "dirty": bool(dirty.stdout.strip()), "sha256": digests}
 
 
-def _get(rows, **key) -> dict:
-    return next(r for r in rows if all(r[k] == v for k, v in key.items()))
+def _get(rows, **key):
+    return next((r for r in rows if all(r[k] == v for k, v in key.items())), None)
 
 
 def markdown(rows: list[dict], meta: dict) -> str:
     m = meta["machine"]
+    filters = [f for f in FILTERS if any(r["filter"] == f for r in rows)]
     lines = [
-        f"# Volumetric focus on real light fields ({meta['mode']})",
+        f"# Volumetric focus on real and synthetic light fields ({meta['mode']})",
         "",
-        f"Machine: {m['cpu']}, {m['cores']} cores; Python {m['python']}, NumPy {m['numpy']}, "
-        f"SciPy {m['scipy']}, gpulf {m['gpulf']} (commit {meta['provenance']['git_head']}, tune.py "
-        f"{meta['provenance']['sha256']['tune.py']}, noise.py {meta['provenance']['sha256']['noise.py']}). "
-        f"{meta['date']}.",
+        f"Machine: {m['cpu']}, {m['cores']} cores; Python {m['python']}, NumPy {m['numpy']}, SciPy {m['scipy']}, "
+        f"gpulf {m['gpulf']} (commit {meta['provenance']['git_head']}"
+        f"{' + uncommitted changes' if meta['provenance']['dirty'] else ''}). {meta['date']}; load average "
+        f"{meta['load_start']} at the start, {meta['load_end']} at the end; {meta['total_s'] / 60:.0f} min in all.",
         "",
-        "Centre-view PSNR (dB) / SSIM against the capture (gaussian: sigma 0.2 noise; lowlight: the "
-        "LOWLIGHT camera fed capture / gain, whose output has the capture's mean). The Lytro "
-        "reference is a capture with its own noise and demosaicing artefacts; HCI is rendered. "
-        "Tuning: SURE = gpulf.tune.auto (no ground truth), oracle = gpulf.tune.oracle (true 4D error "
-        "against the reference). Filters: gpulf.reference.filter_fft, circular, clamped.",
+        "PSNR (dB) over all views / of the centre view against the noise-free light field. Every linear "
+        "filter tuned by gpulf.tune.auto (SURE, noise and slopes estimated: no ground truth) and applied by "
+        "gpulf.filter (boundary slope, clamped). BM3D: per view, with the estimated sigma"
+        + (f", on {meta['bm3d_views']} views" if meta["bm3d_views"] != "all" else "") + ". **Bold**: the best "
+        "linear filter; margin: hyperfan minus the 4D Gaussian, all views / centre.",
         "",
-        "| light field | setting | input | tuning | " + " | ".join(FAMILIES) + " |",
-        "|---|---|---|---|" + "---|" * len(FAMILIES),
+        "| light field | input | " + " | ".join(filters) + " | margin over gaussian |",
+        "|---|---|" + "---|" * len(filters) + "---|",
     ]
-    keys = list(dict.fromkeys((r["light_field"], r["setting"]) for r in rows))
-    for lf, st in keys:
-        for tuning in TUNINGS:
-            res = {f: _get(rows, light_field=lf, setting=st, family=f, tuning=tuning) for f in FAMILIES}
-            best = max(FAMILIES, key=lambda f: res[f]["psnr"])
-            cells = [f"{res[f]['psnr']:.2f} / {res[f]['ssim']:.3f}" for f in FAMILIES]
-            cells = [f"**{c}**" if f == best else c for f, c in zip(FAMILIES, cells)]
-            first = res["plane"]
-            lines.append(f"| {lf} | {st} | {first['input_psnr']:.2f} / {first['input_ssim']:.3f} | {tuning} | "
-                         + " | ".join(cells) + " |")
-    lines += [
-        "",
-        f"Hyperfan gain (dB, centre view) and times (best of {meta['repeat']}: design = building H, "
-        "filter = filter_fft with it; x = ratio to the planar passband of the same light field in the "
-        "same run; tune = the whole gpulf.tune call, noise and slope estimation included):",
-        "",
-        "| light field | setting | tuning | hyperfan PSNR | gain over input | gain over plane | "
-        "design s | x plane | filter s | x plane | tune s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for lf, st in keys:
-        for tuning in TUNINGS:
-            hf = _get(rows, light_field=lf, setting=st, family="hyperfan", tuning=tuning)
-            pl = _get(rows, light_field=lf, setting=st, family="plane", tuning=tuning)
-            lines.append(f"| {lf} | {st} | {tuning} | {hf['psnr']:.2f} | {hf['psnr'] - hf['input_psnr']:+.2f} | "
-                         f"{hf['psnr'] - pl['psnr']:+.2f} | {hf['design_s']:.3f} | {hf['design_vs_plane']:.2f} | "
-                         f"{hf['filter_s']:.2f} | {hf['filter_vs_plane']:.2f} | "
-                         f"{hf['tune_s']:.1f} |")
-    lines += ["", "Chosen parameters (slopes in pixels per view step, bandwidths in cycles/sample):", "",
-              "| light field | setting | family | SURE | oracle |", "|---|---|---|---|---|"]
-    for lf, st in keys:
-        for f in FAMILIES:
-            p = [", ".join(f"{k}={v:.3g}" for k, v in _get(rows, light_field=lf, setting=st, family=f,
-                                                         tuning=t)["params"].items()) for t in TUNINGS]
-            lines.append(f"| {lf} | {st} | {f} | {p[0]} | {p[1]} |")
-    lines += ["", "Inputs:", ""]
-    for name, d in meta["inputs"].items():
-        lines.append(f"- {name}: {d['note']}; slope range {d['slopes'][0]:.2f}..{d['slopes'][1]:.2f}")
-        for st, s in d["settings"].items():
-            extra = (f": camera input = capture x {s['exposure']:g}, mean {s['mean_electrons']:.1f} "
-                     "electrons per sample") if "exposure" in s else ""
-            lines.append(f"  - {st}: shape {tuple(s['shape'])}{extra}")
+    keys = list(dict.fromkeys((r["light_field"], r["level"]) for r in rows))
+    for lf, level in keys:
+        res = {f: _get(rows, light_field=lf, level=level, filter=f) for f in filters}
+        lin = [f for f in filters if f != "bm3d" and res[f] is not None]
+        best = max(lin, key=lambda f: res[f]["psnr"]) if lin else None
+        first = next(r for r in res.values() if r is not None)
+        cells = []
+        for f in filters:
+            r = res[f]
+            c = "-" if r is None else f"{r['psnr']:.2f} / {r['psnr_cv']:.2f}"
+            cells.append(f"**{c}**" if f == best else c)
+        hf, g = res.get("hyperfan"), res.get("gaussian")
+        margin = "-" if hf is None or g is None else f"{hf['psnr'] - g['psnr']:+.2f} / {hf['psnr_cv'] - g['psnr_cv']:+.2f}"
+        lines.append(f"| {lf} at {level:g} dB | {first['input']['psnr']:.2f} / {first['input']['psnr_cv']:.2f} | "
+                     + " | ".join(cells) + f" | {margin} |")
+    lines += ["", "Times (seconds on this machine): tune = the whole gpulf.tune.auto call; filter = one "
+              "gpulf.filter call; BM3D = per view (x the views for a light field).", "",
+              "| light field | " + " | ".join(f"{f} tune / filter" if f != "bm3d" else "bm3d per view" for f in filters)
+              + " |", "|---|" + "---|" * len(filters)]
+    for lf, level in keys:
+        cells = []
+        for f in filters:
+            r = _get(rows, light_field=lf, level=level, filter=f)
+            cells.append("-" if r is None else (f"{r['time_s']:.1f}" if f == "bm3d" else f"{r['tune_s']:.0f} / {r['time_s']:.1f}"))
+        lines.append(f"| {lf} at {level:g} dB | " + " | ".join(cells) + " |")
+    lines += ["", "Tuned parameters (slopes in pixels per view step, bandwidths in cycles/sample; a parameter "
+              "that ended on a bound of its search is marked with the bound):", "",
+              "| light field | filter | parameters | on a bound |", "|---|---|---|---|"]
+    for lf, level in keys:
+        for f in filters:
+            r = _get(rows, light_field=lf, level=level, filter=f)
+            if r is None or f == "bm3d":
+                continue
+            p = ", ".join(f"{k}={v:g}" for k, v in r["params"].items())
+            b = ", ".join(f"{k} {v}" for k, v in (r.get("on_bound") or {}).items()) or "-"
+            lines.append(f"| {lf} at {level:g} dB | {f} | {p} | {b} |")
+    lines += ["", "Inputs:", ""] + [f"- {n}: {d}" for n, d in meta["inputs"].items()]
     return "\n".join(lines) + "\n"
 
 
@@ -260,50 +277,53 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     ap.add_argument("--quick", action="store_true",
-                    help="a small run: views cropped to 64x64, fast oracle search; results named *-quick")
+                    help="a small run: 48x48 crops, 32x32 synthetic views, 14 dB only; results named *-quick")
     ap.add_argument("--data", default=str(DATA), help="the shared data folder (default ../shared/data)")
-    ap.add_argument("--hci-crop", type=int, default=256, help="centre crop of the HCI views, pixels (0: full)")
+    ap.add_argument("--crop", type=int, default=128, help="central crop of the real views, pixels")
+    ap.add_argument("--synthetic-size", type=int, default=96, help="view size of the synthetic scenes, pixels")
     ap.add_argument("--light-fields", nargs="+", default=list(NAMES), choices=NAMES,
                     help="a subset (results named *-partial)")
-    ap.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=SETTINGS,
-                    help="a subset (results named *-partial)")
-    ap.add_argument("--seed", type=int, default=0, help="seed of the simulated noise")
-    ap.add_argument("--repeat", type=int, default=3, help="timed repetitions of each design and filter (best kept)")
-    ap.add_argument("--oracle-search", default=None, choices=("fast", "exhaustive"),
-                    help="gpulf.tune.oracle's search (default exhaustive, fast with --quick)")
+    ap.add_argument("--levels", nargs="+", type=float, default=list(LEVELS), help="input PSNRs, dB")
+    ap.add_argument("--filters", nargs="+", default=list(FILTERS), choices=FILTERS)
+    ap.add_argument("--bm3d-views", default="subset", choices=("subset", "all"),
+                    help="BM3D on every other view in t and s (and the corners, the centre), or on all views")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the noise")
     ap.add_argument("--machine", default=None, help="name in the result files (default: CPU model and cores)")
     ap.add_argument("--results", default=str(ROOT / "bench" / "results"))
     args = ap.parse_args(argv)
+    if args.quick:
+        args.crop, args.synthetic_size, args.levels = 48, 32, [14.0]
     data = Path(args.data)
-    if not data.is_dir():
-        print(f"real_data: no data folder {data} (see ../shared/data/README.md); nothing to do", file=sys.stderr)
-        return 1
-    args.oracle_search = args.oracle_search or ("fast" if args.quick else "exhaustive")
     source = provenance()
     info = machine()
-    partial = set(args.light_fields) != set(NAMES) or set(args.settings) != set(SETTINGS)
+    partial = (set(args.light_fields) != set(NAMES) or set(args.levels) != set(LEVELS)
+               or set(args.filters) != set(FILTERS)) and not args.quick
     name = (args.machine or machine_slug(info)) + ("-quick" if args.quick else "") + ("-partial" if partial else "")
     out = Path(args.results)
     out.mkdir(parents=True, exist_ok=True)
     rows, inputs = [], {}
+    load_start = [round(x, 2) for x in os.getloadavg()]
     t_all = time.perf_counter()
-    for cap in load(data, args.light_fields, args.hci_crop, 64 if args.quick else None):
-        inputs[cap.name] = {"note": cap.note, "slopes": cap.slopes, "settings": {}}
-        for setting in args.settings:
-            r, desc, sheet = run_setting(cap, setting, args)
+    for case in load(data, args.light_fields, args.crop, args.synthetic_size):
+        inputs[case.name] = f"{case.note}; shape {case.data.shape}"
+        for level in args.levels:
+            r, images = run_case(case, level, args)
             rows += r
-            inputs[cap.name]["settings"][setting] = desc
-            figures.save_png(out / f"real_data-{name}-{cap.name}-{setting}.png", sheet)
+            if level == 14.0 or len(args.levels) == 1:
+                figures.save_png(out / f"real_data-{name}-{case.name}.png", _sheet(images, r))
     meta = {"machine": info, "mode": "quick" if args.quick else "full", "date": time.strftime("%Y-%m-%d %H:%M:%S"),
-            "provenance": source, "seed": args.seed, "repeat": args.repeat, "oracle_search": args.oracle_search,
-            "inputs": inputs, "total_s": time.perf_counter() - t_all}
+            "provenance": source, "seed": args.seed, "inputs": inputs, "total_s": time.perf_counter() - t_all,
+            "load_start": load_start, "load_end": [round(x, 2) for x in os.getloadavg()],
+            "bm3d_views": args.bm3d_views, "crop": args.crop}
     stem = out / f"real_data-{name}"
-    keys = [k for k in rows[0] if k not in ("params", "sigma")]
+    flat = [{k: v for k, v in r.items() if k != "input"} | {"input_psnr": r["input"]["psnr"],
+                                                              "input_psnr_cv": r["input"]["psnr_cv"]} for r in rows]
+    keys = [k for k in flat[0] if k not in ("params", "on_bound", "slopes_est")] if flat else []
     with open(f"{stem}.csv", "w") as f:
         f.write(",".join(keys + ["params"]) + "\n")
-        for r in rows:
-            vals = [f"{r[k]:.6g}" if isinstance(r[k], float) else str(r[k]) for k in keys]
-            f.write(",".join(vals + ['"' + json.dumps(r["params"]).replace('"', "'") + '"']) + "\n")
+        for r in flat:
+            vals = [f"{r.get(k):.6g}" if isinstance(r.get(k), float) else str(r.get(k, "")) for k in keys]
+            f.write(",".join(vals + ['"' + json.dumps(r.get("params"), default=str).replace('"', "'") + '"']) + "\n")
     with open(f"{stem}.json", "w") as f:
         json.dump({"meta": meta, "rows": rows}, f, indent=2, default=str)
     md = markdown(rows, meta)

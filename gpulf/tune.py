@@ -1060,7 +1060,8 @@ def _drop(space: _Space, i: int) -> _Space:
 
 def _on_bound(space: _Space, q: np.ndarray) -> dict:
     """Parameters that ended on a bound of their search: ``{name: "lower 0.026"}`` (fixed ones
-    are not searched and never listed)."""
+    are not searched and never listed), and ``fan_width`` when a fan is as thin as it may be
+    (:data:`MIN_FAN`)."""
     out = {}
     for i, n in enumerate(space.names):
         if space.lower[i] == space.upper[i]:
@@ -1069,6 +1070,10 @@ def _on_bound(space: _Space, q: np.ndarray) -> dict:
             if abs(q[i] - b) <= space.tol[i]:
                 v = math.exp(b) if "bw" in n else b
                 out[n] = f"{side} {_round_value(n, v):g}"
+    if space.min_fan > 0:
+        width = abs(q[space.names.index("slope2")] - q[space.names.index("slope1")])
+        if width <= space.min_fan + space.tol[space.names.index("slope1")]:
+            out["fan_width"] = f"lower {space.min_fan:g}"
     return out
 
 
