@@ -204,7 +204,7 @@ def provenance() -> dict:
     """The commit and the digests of the sources the results depend on."""
     head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
     dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "gpulf"], capture_output=True, text=True)
-    files = ("tune.py", "noise.py", "design.py", "boundary.py", "planner.py")
+    files = ("tune.py", "noise.py", "design.py", "boundary.py", "filtering.py")
     digests = {f: hashlib.sha256((ROOT / "gpulf" / f).read_bytes()).hexdigest()[:12] for f in files}
     return {"git_head": head.stdout.strip() or None, "dirty": bool(dirty.stdout.strip()), "sha256": digests}
 

@@ -9,18 +9,21 @@ white Gaussian noise) and each input PSNR:
 - ``oracle``: :func:`gpulf.tune.oracle`, the same parameter space searched exhaustively (every
   grid combination, five compass refinements) by the TRUE error against the clean data.
 
-Every tuned passband is applied with ``reference.filter_fft(..., clamp=False)`` and scored
-against the clean light field: PSNR of the whole 4D light field (what SURE predicts) and of
-the central view. ``pred_err`` compares SURE's predicted 4D MSE with the measured one. Speed
-is the wall time of ``tune.auto`` over one filtering pass (``design`` + ``filter_fft`` of the
-same light field with the tuned passband, best of ``--repeat``) measured in the same run; BLAS
+Every tuned passband is applied as it was tuned for (``--boundary``: default gpulf.filter with
+its default angular boundary, frequency method; ``circular``: ``reference.filter_fft``, the
+toolbox's filter), unclamped, and scored against the clean light field: PSNR of the whole 4D
+light field (what SURE predicts) and of the central view. ``pred_err`` compares SURE's
+predicted 4D MSE with the measured one. Speed is the wall time of ``tune.auto`` over one
+filtering pass (that filter with the tuned passband, best of ``--repeat``) measured in the
+same run; BLAS
 and FFT are single-threaded for both (set before numpy loads), so the ratio compares like
 with like. Also tabulated: the noise estimate against the true sigma (AWGN on every scene and
 real light field, Poisson-Gaussian on the low-light camera model) and the slope estimate
 against the ground-truth slope maps (simulated scenes, HCI disparity with gpulf's sign).
 
 Real light fields are cropped to their central ``--crop`` pixels per view (default 128, to
-stay within a few minutes) and use all three colour channels. For real light fields the
+stay within a few minutes) and use all three colour channels; the Lytro folders are read
+with ``RR`` as ``s`` (``transpose=True`` of the default pattern, see gpulf.io.parallax). For real light fields the
 "clean" reference is the captured light field itself (its own noise included), so the
 oracle and the MSEs refer to it, and ``auto_known`` uses the added sigma.
 
@@ -52,10 +55,13 @@ sys.path.insert(0, str(ROOT / "bench"))
 from _common import machine  # noqa: E402  (the machine description every bench shares)
 from _common import slug as _slug  # noqa: E402
 
+import gpulf  # noqa: E402
 from gpulf import metrics, noise, reference, simulate, tune  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data"
 FAMILIES = tuple(tune.FAMILIES)
+#: What the passbands are tuned for and applied with (set by --boundary).
+BOUNDARY = "default"
 
 
 def scenes(views: int, size: int) -> dict[str, dict]:
@@ -87,7 +93,7 @@ def real_lightfields(crop: int) -> dict[str, tuple[np.ndarray, np.ndarray | None
     out = {}
     for name in ("lytro-flowers-1", "lytro-flowers-2"):
         if (DATA / name).is_dir():
-            out[name] = (_crop(io.read(DATA / name).data, crop), None)
+            out[name] = (_crop(io.read(DATA / name, transpose=True).data, crop), None)
     if (DATA / "hci-antinous").is_dir():
         lf = io.read_hci(DATA / "hci-antinous")
         out["hci-antinous"] = (_crop(lf.data, crop), _crop(lf.meta["slopes"][None, None, ..., None], crop)[0, 0, ..., 0])
@@ -115,19 +121,31 @@ def _best_time(fn, repeat: int, *args) -> float:
     return best
 
 
+def _apply(y: np.ndarray, passband, clamp: bool = True) -> np.ndarray:
+    """The filter the passband was tuned for (:data:`BOUNDARY`)."""
+    if BOUNDARY == "circular":
+        return reference.filter_fft(y, passband(y.shape), clamp=clamp)
+    return gpulf.filter(y, passband, method="frequency", clamp=clamp,
+                        boundary=None if BOUNDARY == "default" else BOUNDARY)
+
+
 def _filter_pass(y: np.ndarray, passband) -> None:
-    """One filtering pass as `gpulf filter` runs it: design, then filter_fft."""
-    reference.filter_fft(y, passband(y.shape))
+    """One filtering pass as `gpulf filter` runs it."""
+    _apply(y, passband)
 
 
 def _score(y, result, clean) -> dict:
     """Filter with the tuned passband: MSE of the 4D light field, PSNR of the central view,
     and ``tr(A) / N``, the passband's mean response."""
-    H = result.passband(y.shape)
-    out = reference.filter_fft(y, H, clamp=False).astype(np.float64)
+    out = _apply(y, result.passband, clamp=False).astype(np.float64)
     mse = float(((out - clean) ** 2).mean())
+    if BOUNDARY == "circular":
+        trace = float(result.passband(y.shape).mean(dtype=np.float64))
+    else:  # SURE is linear in sigma^2 with slope 2 tr(A)/N - 1
+        b = None if BOUNDARY == "default" else BOUNDARY
+        trace = (tune.sure_applied(y, result.passband, 1.0, b) - tune.sure_applied(y, result.passband, 0.0, b) + 1) / 2
     return {"mse": mse, "psnr": _psnr(mse), "psnr_cv": metrics.psnr(metrics.central_view(out), metrics.central_view(clean)),
-            "trace": float(H.mean(dtype=np.float64))}
+            "trace": trace}
 
 
 def run_case(kind: str, name: str, grid: str, clean: np.ndarray, psnr_in: float, seed: int,
@@ -139,12 +157,12 @@ def run_case(kind: str, name: str, grid: str, clean: np.ndarray, psnr_in: float,
     realised = float(np.sqrt(((y - clean) ** 2).mean()))
     rows = []
     for fam in families:
-        auto = tune.auto(y, fam)
-        known = tune.auto(y, fam, sigma=sigma)
-        orc = tune.oracle(y, clean, fam)
+        auto = tune.auto(y, fam, boundary=BOUNDARY)
+        known = tune.auto(y, fam, sigma=sigma, boundary=BOUNDARY)
+        orc = tune.oracle(y, clean, fam, boundary=BOUNDARY)
         s_auto, s_known, s_orc = _score(y, auto, clean), _score(y, known, clean), _score(y, orc, clean)
         filt = _best_time(_filter_pass, repeat, y, auto.passband)
-        tune_s = min([auto.time_s] + [tune.auto(y, fam).time_s for _ in range(tune_repeat - 1)])
+        tune_s = min([auto.time_s] + [tune.auto(y, fam, boundary=BOUNDARY).time_s for _ in range(tune_repeat - 1)])
         rows.append({
             "kind": kind, "scene": name, "grid": grid, "shape": "x".join(map(str, y.shape)),
             "family": fam, "psnr_in": psnr_in, "sigma": sigma, "sigma_realised": realised,
@@ -177,10 +195,10 @@ def timing_rows(repeat: int, tune_repeat: int) -> list[dict]:
     for name in ("lytro-flowers-1", "hci-antinous"):
         if not (DATA / name).is_dir():
             continue
-        data = (io.read_hci if name.startswith("hci") else io.read)(DATA / name).data
+        data = (io.read_hci(DATA / name) if name.startswith("hci") else io.read(DATA / name, transpose=True)).data
         y = (data + 0.1 * np.random.default_rng(3).standard_normal(data.shape)).astype(np.float32)
         del data
-        res = [tune.auto(y) for _ in range(tune_repeat)]
+        res = [tune.auto(y, boundary=BOUNDARY) for _ in range(tune_repeat)]
         best = min(res, key=lambda r: r.time_s)
         filt = _best_time(_filter_pass, repeat, y, best.passband)
         rows.append({"data": name, "shape": "x".join(map(str, y.shape)), "tune_s": best.time_s, "filter_s": filt,
@@ -401,7 +419,12 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="one scene, one grid, one PSNR, hyperfan only")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results", help="output folder")
     ap.add_argument("--name", default=None, help="machine name in the file names (default: from the CPU)")
+    ap.add_argument("--boundary", default="default", choices=tune.BOUNDARIES,
+                    help="the filter tuned for and applied: gpulf.filter with this angular boundary (default: "
+                         "its default), or circular (reference.filter_fft, the toolbox's)")
     args = ap.parse_args(argv)
+    global BOUNDARY
+    BOUNDARY = args.boundary
     if args.quick:
         args.views, args.psnr, args.scenes, args.families, args.crop = [9], [14], ["layers"], ["hyperfan"], 64
     mach = machine()

@@ -245,3 +245,21 @@ def test_fir_reproduces_the_frequency_domain_hyperfan(scene):
         assert psnr(reference.convolve_fft(lf.astype(np.float64), k, o), ref) >= floor
         img = gpulf.render_slice(lf, kept, centre, clamp=False)
         assert psnr(img, ref[centre]) >= floor
+
+
+def test_spatial_band_taps_are_the_banded_impulse_response():
+    """The FIR of a passband with a spatial band is the impulse response of that passband: its
+    taps sum, per (dt, ds) slice, to the slice's response at Omega_v = Omega_u = 0, and summed
+    over the angular offsets they are the spatial band's own 2D impulse response."""
+    pb = design.passband("hyperfan", slope1=0, slope2=1, bw=0.08, hypercone_bw=0.06, spatial_bw=0.12)
+    K = fir.kernel_support(pb, (5, 5))
+    plain = fir.kernel_support(design.passband("hyperfan", slope1=0, slope2=1, bw=0.08, hypercone_bw=0.06), (5, 5))
+    assert K[2] >= plain[2] and K[3] >= plain[3]  # a spatial lowpass has a wider spatial kernel
+    taps = fir.design(pb, support=K)
+    kernel, origin = taps.to_kernel()
+    np.testing.assert_allclose(kernel, reference.impulse_response(pb(K)), atol=1e-7)
+    # H at Omega_t = Omega_s = 0 is the spatial band times the (t, v), (s, u) fans and the
+    # hypercone at zero angular frequency, all 1 there for a fan through slope 0: the angular
+    # sum of the kernel is the band's 2D impulse response (DFT at the kernel's v, u size)
+    band = np.fft.fftshift(np.fft.ifft2(design.spatial_band(K[2:], 0.12, precision="double")).real)
+    np.testing.assert_allclose(kernel.sum(axis=(0, 1)), band, atol=1e-6)

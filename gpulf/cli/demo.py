@@ -3,9 +3,10 @@
 The default scene is the paper's Fig. 13 experiment: three textured planes inside the focus
 range plus a near occluder outside it, with additive Gaussian noise (about 14 dB input
 PSNR); --scene picks another of the paper's cases or a scene file. Planar, 4D Gaussian,
-dual-fan, hypercone and hyperfan filters run through gpulf.filter (linear, no wrap-around),
-each scored on the centre view against the scene's reference: the layers in focus as the
-camera would record them, without noise, out-of-range layers or scattered light.
+dual-fan, hypercone and hyperfan filters run through gpulf.filter (no wrap-around: its
+default angular boundary, docs/boundary.md), each scored on the centre view against the
+scene's reference: the layers in focus as the camera would record them, without noise,
+out-of-range layers or scattered light.
 
 The reference is ``gpulf.simulate.Rendered.reference``; the scenes are listed by
 ``gpulf.simulate.builtin_scenes`` and described in ``docs/scenes.md``.
