@@ -49,12 +49,16 @@ from . import _checks, fir, reference
 from .errors import ParameterError, ParameterTypeError
 from .fir import Taps
 
-__all__ = ["MODES", "DEFAULT", "Boundary", "resolve", "pad_for", "extend", "crop", "extended_shape", "extend_input", "filter_reference", "fold", "fold_view",
-           "self_weights"]
+__all__ = [
+    "MODES", "DEFAULT", "Boundary", "resolve", "pad_for", "extend", "extend_input", "extended_shape", "crop",
+    "filter_reference", "fold", "fold_view", "self_weights",
+]
 
 #: The treatments, see the module docstring.
 MODES = ("zero", "reflect", "slope")
-#: The default of :func:`gpulf.filter` and the spatial functions (chosen by bench/boundary.py).
+#: The default of :func:`gpulf.filter` (and of ``boundary=None`` anywhere), chosen by
+#: bench/boundary.py. The spatial functions of :mod:`gpulf.ops` default to ``"zero"``, the
+#: plain gather sum of their taps.
 DEFAULT = "slope"
 
 

@@ -1137,7 +1137,8 @@ def _refine(score: Callable[[list[np.ndarray]], np.ndarray], space: _Space, q0: 
 
 
 def _check_common(family, bw_range, slope_limit, search, hypercone_method, max_evaluations, starts, boundary,
-                  refine_evaluations, spatial_range):
+                  refine_evaluations, spatial_range, fixed, refine_samples, spatial, allow_degenerate):
+    """Every search option of :func:`auto` and :func:`oracle`, checked, as one tuple."""
     fam = _check_family(family)
     lim = _checks.number("slope_limit", slope_limit, lo=0.05, hi=100)
     bw = None
@@ -1156,7 +1157,11 @@ def _check_common(family, bw_range, slope_limit, search, hypercone_method, max_e
     nst = _checks.number("starts", starts, lo=1, hi=100, integer=True)
     bnd = _checks.choice("boundary", "default" if boundary is None else boundary, BOUNDARIES)
     ref = _checks.number("refine_evaluations", refine_evaluations, lo=0, hi=10**5, integer=True)
-    return fam, lim, bw, mode == "exhaustive", method, maxe, nst, bnd, ref, sp
+    fixed = _check_fixed(fam, fixed, lim)
+    rcap = _checks.number("refine_samples", refine_samples, lo=4096, integer=True)
+    spatial = _checks.boolean("spatial", spatial) or "spatial_bw" in fixed
+    degenerate = _checks.boolean("allow_degenerate", allow_degenerate)
+    return fam, lim, bw, mode == "exhaustive", method, maxe, nst, bnd, ref, sp, fixed, rcap, spatial, degenerate
 
 
 #: What :func:`auto` and :func:`oracle` tune for: ``circular`` is
@@ -1306,15 +1311,11 @@ def auto(
         light field; ``result.on_bound`` the parameters that ended on a bound of the search.
     """
     t0 = time.perf_counter()
-    fam, lim, bw, exhaustive, method, maxe, nst, bnd, ref, sp = _check_common(
+    fam, lim, bw, exhaustive, method, maxe, nst, bnd, ref, sp, fixed, rcap, spatial, allow_degenerate = _check_common(
         family, bw_range, slope_limit, search, hypercone_method, max_evaluations, starts, boundary,
-        refine_evaluations, spatial_range)
-    fixed = _check_fixed(fam, fixed, lim)
+        refine_evaluations, spatial_range, fixed, refine_samples, spatial, allow_degenerate)
     noise_model = _checks.choice("noise_model", noise_model, noise.MODELS)
     cap = _checks.number("estimate_samples", estimate_samples, lo=4096, integer=True)
-    rcap = _checks.number("refine_samples", refine_samples, lo=4096, integer=True)
-    spatial = _checks.boolean("spatial", spatial) or "spatial_bw" in fixed
-    allow_degenerate = _checks.boolean("allow_degenerate", allow_degenerate)
     x = _prepare(lf)
     _check_views(x.shape, "auto")
     nchan = x.shape[-1]
@@ -1377,13 +1378,9 @@ def oracle(
         light field; ``sigma`` the realised noise level per channel.
     """
     t0 = time.perf_counter()
-    fam, lim, bw, exhaustive, method, maxe, nst, bnd, ref_evals, sp = _check_common(
-        family, bw_range, slope_limit, search, hypercone_method, max_evaluations, starts, boundary,
-        refine_evaluations, spatial_range)
-    fixed = _check_fixed(fam, fixed, lim)
-    rcap = _checks.number("refine_samples", refine_samples, lo=4096, integer=True)
-    spatial = _checks.boolean("spatial", spatial) or "spatial_bw" in fixed
-    allow_degenerate = _checks.boolean("allow_degenerate", allow_degenerate)
+    fam, lim, bw, exhaustive, method, maxe, nst, bnd, ref_evals, sp, fixed, rcap, spatial, allow_degenerate = \
+        _check_common(family, bw_range, slope_limit, search, hypercone_method, max_evaluations, starts, boundary,
+                      refine_evaluations, spatial_range, fixed, refine_samples, spatial, allow_degenerate)
     x = _prepare(lf_noisy, "lf_noisy")
     ref = _prepare(clean, "clean")
     if ref.shape != x.shape:
