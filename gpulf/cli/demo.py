@@ -4,9 +4,9 @@ The default scene is the paper's Fig. 13 experiment: three textured planes insid
 range plus a near occluder outside it, with additive Gaussian noise (about 14 dB input
 PSNR); --scene picks another of the paper's cases or a scene file. Planar, 4D Gaussian,
 dual-fan, hypercone and hyperfan filters run through gpulf.filter (no wrap-around: its
-default angular boundary, docs/boundary.md), each scored on the centre view against the
-scene's reference: the layers in focus as the camera would record them, without noise,
-out-of-range layers or scattered light.
+default angular boundary, docs/boundary.md), each scored on the centre view (and, PSNR,
+over all views) against the scene's reference: the layers in focus as the camera would
+record them, without noise, out-of-range layers or scattered light.
 
 The reference is ``gpulf.simulate.Rendered.reference``; the scenes are listed by
 ``gpulf.simulate.builtin_scenes`` and described in ``docs/scenes.md``.
@@ -109,7 +109,8 @@ def run(args: argparse.Namespace) -> int:
             row["cnr"] = rendered.cnr(img)
         return row
 
-    rows = [{"filter": "noisy input", "passband": "-", **score(noisy[ct]), "time_s": 0.0}]
+    rows = [{"filter": "noisy input", "passband": "-", **score(noisy[ct]),
+             "psnr_all": metrics.psnr(noisy, rendered.reference), "time_s": 0.0}]
     images = [noisy[ct]]
     labels = ["input"]
     passbands = _passbands(scene, noisy, args.auto)
@@ -118,7 +119,8 @@ def run(args: argparse.Namespace) -> int:
         t1 = time.perf_counter()
         y = gpulf.filter(noisy, pb)
         dt = time.perf_counter() - t1
-        row = {"filter": label, "passband": pb.describe(), **score(y[ct]), "time_s": dt}
+        row = {"filter": label, "passband": pb.describe(), **score(y[ct]),
+               "psnr_all": metrics.psnr(y, rendered.reference), "time_s": dt}
         if tuned is not None:
             row["predicted_psnr"] = float(10 * np.log10(1.0 / max(tuned.predicted_mse, 1e-30)))
             row["tune_time_s"] = tuned.time_s
@@ -159,12 +161,12 @@ def _print_table(rows, scene, shape, ct, out_dir: Path) -> None:
           "against the scene's reference (the layers in focus, noise-free)")
     auto = any("predicted_psnr" in r for r in rows)
     cnr = any(r.get("cnr") is not None for r in rows)
-    head = ("| filter | passband | PSNR (dB) | SSIM |" + (" CNR |" if cnr else "") + " time (s) |"
+    head = ("| filter | passband | PSNR (dB) | SSIM | PSNR all views (dB) |" + (" CNR |" if cnr else "") + " time (s) |"
             + (" SURE PSNR (dB) |" if auto else ""))
     print(head)
     print("|" + "---|" * (head.count("|") - 1))
     for r in rows:
-        line = f"| {r['filter']} | {r['passband']} | {r['psnr']:.2f} | {r['ssim']:.3f} |"
+        line = f"| {r['filter']} | {r['passband']} | {r['psnr']:.2f} | {r['ssim']:.3f} | {r['psnr_all']:.2f} |"
         if cnr:
             line += f" {r['cnr']:.2f} |"
         line += f" {r['time_s']:.3f} |"
