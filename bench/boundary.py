@@ -12,7 +12,7 @@ Treatments:
 - ``window``: ``circular`` with an angular window as the sample weight (``sin^2`` over t and
   s, normalised filtering), which de-weights the edge views instead of wrapping them fully.
 
-Two measurements:
+Three measurements:
 
 1. **Passthrough**: content inside the passband must come back intact. A clean textured plane
    at slope 0 through a hyperfan of slopes -0.2..0.2 (the case of issue 17), and at slope
@@ -23,6 +23,11 @@ Two measurements:
    SURE *for that treatment* (``gpulf.tune.auto(boundary=...)``: the circular and windowed
    filters on the circular objective), applied with it; PSNR over all views, of the centre
    view and of the edge views, with the tuning and filtering times.
+3. **Cost**: one filtering of a 9x9x128x128x3 and a 10x10x256x256x3 light field by each
+   treatment, ``gpulf.filter`` frequency and hybrid methods, best of ``--repeat``, as a ratio
+   to ``zero`` measured in the same run.
+
+``--parts`` runs a subset; the result file then holds only those parts (``-partial``).
 
 Writes ``bench/results/boundary-<machine>.{md,json}``.
 """
@@ -128,7 +133,34 @@ def denoising(args) -> list[dict]:
     return rows
 
 
-def markdown(pt: list[dict], dn: list[dict], meta: dict) -> str:
+def cost(repeat: int) -> list[dict]:
+    pb = passband("hyperfan", slope1=0.4, slope2=0.8, bw=0.05, hypercone_bw=0.03, spatial_bw=0.3)
+    rows = []
+    for shape in ((9, 9, 128, 128, 3), (10, 10, 256, 256, 3)):
+        x = np.random.default_rng(1).random(shape).astype(np.float32)
+        for method in ("frequency", "hybrid"):
+            base = None
+            for mode in MODES:
+                if mode in ("circular", "window") and method == "hybrid":
+                    continue
+                apply(x[:, :, :16, :16], pb, mode)  # warm-up
+                best = np.inf
+                for _ in range(repeat):
+                    t0 = time.perf_counter()
+                    if mode in ("circular", "window"):
+                        apply(x, pb, mode)
+                    else:
+                        gpulf.filter(x, pb, method=method, boundary=mode)
+                    best = min(best, time.perf_counter() - t0)
+                base = best if mode == "zero" else base
+                rows.append({"shape": "x".join(map(str, shape)), "method": method if mode not in ("circular", "window")
+                             else "filter_fft", "mode": mode, "seconds": best, "vs_zero": best / base})
+                print(f"  {rows[-1]['shape']:16s} {rows[-1]['method']:10s} {mode:9s} {best:7.2f} s  "
+                      f"x{best / base:5.2f} of zero", flush=True)
+    return rows
+
+
+def markdown(pt: list[dict], dn: list[dict], meta: dict, co: list[dict] | None = None) -> str:
     m = meta["machine"]
     lines = [
         "# Angular boundary treatments",
@@ -136,20 +168,20 @@ def markdown(pt: list[dict], dn: list[dict], meta: dict) -> str:
         f"Machine: {m['cpu']}, {m['cores']} cores; gpulf {m['gpulf']} (commit {meta['git_head']}). {meta['date']}; "
         f"load average {meta['load_start']} at the start, {meta['load_end']} at the end.",
         "",
-        "Passthrough (clean input, 9x9x96x96): PSNR (dB) against the input, all views / edge views; filter time (s).",
-        "",
-        "| case | " + " | ".join(MODES) + " |",
-        "|---|" + "---|" * len(MODES),
     ]
+    if pt:
+        lines += ["Passthrough (clean input, 9x9x96x96): PSNR (dB) against the input, all views / edge views; "
+                  "filter time (s).", "", "| case | " + " | ".join(MODES) + " |", "|---|" + "---|" * len(MODES)]
     for case in dict.fromkeys(r["case"] for r in pt):
         cells = []
         for mode in MODES:
             r = next(x for x in pt if x["case"] == case and x["mode"] == mode)
             cells.append(f"{min(r['psnr'], 999):.1f} / {min(r['psnr_edge'], 999):.1f} ({r['filter_s']:.2f} s)")
         lines.append(f"| {case} | " + " | ".join(cells) + " |")
-    lines += ["", "Denoising at 14 dB input, hyperfan tuned by SURE for each treatment: PSNR all views / centre "
-              "view / edge views (dB); tune + filter time (s). **Bold**: best over all views.", "",
-              "| light field | " + " | ".join(MODES) + " |", "|---|" + "---|" * len(MODES)]
+    if dn:
+        lines += ["", "Denoising at 14 dB input, hyperfan tuned by SURE for each treatment: PSNR all views / centre "
+                  "view / edge views (dB); tune + filter time (s). **Bold**: best over all views.", "",
+                  "| light field | " + " | ".join(MODES) + " |", "|---|" + "---|" * len(MODES)]
     for lf in dict.fromkeys(r["light_field"] for r in dn):
         res = {mode: next(x for x in dn if x["light_field"] == lf and x["mode"] == mode) for mode in MODES}
         best = max(MODES, key=lambda k: res[k]["psnr"])
@@ -159,6 +191,16 @@ def markdown(pt: list[dict], dn: list[dict], meta: dict) -> str:
             c = f"{r['psnr']:.2f} / {r['psnr_cv']:.2f} / {r['psnr_edge']:.2f} ({r['tune_s']:.0f} + {r['filter_s']:.1f} s)"
             cells.append(f"**{c}**" if mode == best else c)
         lines.append(f"| {lf} | " + " | ".join(cells) + " |")
+    if co:
+        lines += ["", f"Cost: one filtering (best of {meta['repeat']}), seconds and ratio to `zero` in the same run; "
+                  "a hyperfan 0.4..0.8, bw 0.05, hypercone_bw 0.03, spatial_bw 0.3.", "",
+                  "| light field | method | " + " | ".join(MODES) + " |", "|---|---|" + "---|" * len(MODES)]
+        for shape, method in dict.fromkeys((r["shape"], r["method"]) for r in co):
+            cells = []
+            for mode in MODES:
+                r = next((x for x in co if x["shape"] == shape and x["method"] == method and x["mode"] == mode), None)
+                cells.append("-" if r is None else f"{r['seconds']:.2f} s (x{r['vs_zero']:.2f})")
+            lines.append(f"| {shape} | {method} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -169,6 +211,9 @@ def main(argv=None) -> int:
     ap.add_argument("--crop", type=int, default=96, help="central crop of the real views, pixels")
     ap.add_argument("--synthetic-size", type=int, default=64)
     ap.add_argument("--light-fields", nargs="+", default=list(NAMES), choices=NAMES)
+    ap.add_argument("--parts", nargs="+", default=["passthrough", "denoising", "cost"],
+                    choices=("passthrough", "denoising", "cost"))
+    ap.add_argument("--repeat", type=int, default=3, help="cost: best of N")
     ap.add_argument("--machine", default=None)
     ap.add_argument("--results", default=str(ROOT / "bench" / "results"))
     args = ap.parse_args(argv)
@@ -177,20 +222,19 @@ def main(argv=None) -> int:
     head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
     info = machine()
     load_start = [round(x, 2) for x in os.getloadavg()]
-    print("passthrough", flush=True)
-    pt = passthrough()
-    print("denoising", flush=True)
-    dn = denoising(args)
+    pt = passthrough() if "passthrough" in args.parts else []
+    dn = denoising(args) if "denoising" in args.parts else []
+    co = cost(args.repeat) if "cost" in args.parts else []
     meta = {"machine": info, "git_head": head.stdout.strip(), "date": time.strftime("%Y-%m-%d %H:%M:%S"),
             "load_start": load_start, "load_end": [round(x, 2) for x in os.getloadavg()], "crop": args.crop,
-            "synthetic_size": args.synthetic_size}
+            "synthetic_size": args.synthetic_size, "repeat": args.repeat, "parts": args.parts}
     out = Path(args.results)
     out.mkdir(parents=True, exist_ok=True)
-    name = args.machine or machine_slug(info)
+    name = (args.machine or machine_slug(info)) + ("-partial" if len(args.parts) < 3 else "")
     stem = out / f"boundary-{name}"
     with open(f"{stem}.json", "w") as f:
-        json.dump({"meta": meta, "passthrough": pt, "denoising": dn}, f, indent=2, default=str)
-    md = markdown(pt, dn, meta)
+        json.dump({"meta": meta, "passthrough": pt, "denoising": dn, "cost": co}, f, indent=2, default=str)
+    md = markdown(pt, dn, meta, co)
     Path(f"{stem}.md").write_text(md)
     print(md)
     return 0

@@ -905,10 +905,12 @@ def _starts(index: list[tuple], vals: np.ndarray, slopes: int, count: int) -> li
 
 
 def _compass(score, space: _Space, q0: np.ndarray, f0: float, max_evals: int) -> tuple[np.ndarray, float]:
-    """Compass search: try +-step along each coordinate, move to the best, else halve steps."""
+    """Compass search: try +-step along each coordinate, and a fan's two slopes moved together
+    (a fan at its least width can move no other way), move to the best, else halve steps."""
     q, f = q0.copy(), f0
     steps = space.steps.copy()
     evals = 0
+    fan = [space.names.index(n) for n in ("slope1", "slope2") if n in space.names]
     while evals < max_evals and np.any(steps > space.tol):
         cands = []
         for i in range(q.size):
@@ -918,6 +920,12 @@ def _compass(score, space: _Space, q0: np.ndarray, f0: float, max_evals: int) ->
                 c = q.copy()
                 c[i] = np.clip(c[i] + sgn * steps[i], space.lower[i], space.upper[i])
                 if c[i] != q[i]:
+                    cands.append(c)
+        if len(fan) == 2 and min(steps[fan]) > space.tol[fan[0]]:
+            for sgn in (1.0, -1.0):
+                c = q.copy()
+                c[fan] += sgn * min(steps[fan])
+                if all(space.lower[i] <= c[i] <= space.upper[i] for i in fan):
                     cands.append(c)
         if not cands:
             break
@@ -1019,28 +1027,32 @@ def bandwidth_floor(grid: Sequence[int]) -> float:
 
 
 def _search(obj: _Objective, space: _Space, rng: tuple[float, float], bw_range, exhaustive: bool, max_evals: int,
-            starts: int, fixed: dict) -> tuple[_Space, np.ndarray, float]:
+            starts: int, fixed: dict) -> tuple[_Space, list[np.ndarray], float]:
     """Coarse grid, then a compass search from each of the ``starts`` best grid minima.
 
-    Returns the space (the spatial band dropped when no band beats its widest), the best
-    internal coordinates and their total (search precision)."""
+    Returns the space (the spatial band dropped when no band beats its widest), the compass
+    results of the distinct starts in internal coordinates, best first, and the best total
+    (search precision)."""
     space, grid = _fix(space, _grid(space, rng, bw_range, exhaustive), fixed)
     score = _scorer(obj, space)
     cands = [q for q, _ in grid]
     vals = score(cands)
-    best_q, best_f = None, math.inf
+    found: list[tuple[float, np.ndarray]] = []
     nslopes = sum("slope" in n for n in space.names)
     for j in _starts([ix for _, ix in grid], vals, nslopes, starts):
         if not math.isfinite(vals[j]):
             continue
         q, f = _compass(score, space, cands[j], float(vals[j]), max_evals)
-        if f < best_f:
-            best_q, best_f = q, f
-    if best_q is None:
+        if not any(np.array_equal(q, p) for _, p in found):
+            found.append((f, q))
+    if not found:
         raise ParameterError(
             f"SURE is not finite for any {space.family} candidate (grid of {len(cands)}): the light field's "
             "values or the noise level are out of the range the tuning can score"
         )
+    found.sort(key=lambda fq: fq[0])
+    best_f, best_q = found[0]
+    qs = [q for _, q in found]
     if "spatial_bw" in space.names and "spatial_bw" not in fixed:
         i = space.names.index("spatial_bw")
         if best_q[i] >= space.upper[i] - space.tol[i]:  # the widest band: try none at all
@@ -1048,8 +1060,8 @@ def _search(obj: _Objective, space: _Space, rng: tuple[float, float], bw_range, 
             q_off = np.delete(best_q, i)
             f_off = float(_scorer(obj, off)([q_off])[0])
             if f_off <= best_f:
-                return off, q_off, f_off
-    return space, best_q, best_f
+                return off, [np.delete(q, i) for q in qs], f_off
+    return space, qs, best_f
 
 
 def _drop(space: _Space, i: int) -> _Space:
@@ -1087,7 +1099,10 @@ def _round_value(name: str, v: float) -> float:
 
 
 def _rounded(params: dict) -> dict:
-    return {k: _round_value(k, v) for k, v in params.items()}
+    out = {k: _round_value(k, v) for k, v in params.items()}
+    if "slope2" in out:  # round the fan's width, not each slope: a fan at its least width stays there
+        out["slope2"] = _round_value("slope2", out["slope1"] + _round_value("slope", params["slope2"] - params["slope1"]))
+    return out
 
 
 def _applied_total(x: np.ndarray, pb: design.Passband, bnd: Any, var: np.ndarray | None = None,
@@ -1127,12 +1142,16 @@ def _applied_total(x: np.ndarray, pb: design.Passband, bnd: Any, var: np.ndarray
     return total - n * float(var.sum()) + 2.0 * float(var.sum()) * trace
 
 
-def _refine(score: Callable[[list[np.ndarray]], np.ndarray], space: _Space, q0: np.ndarray, budget: int) -> np.ndarray:
-    """Compass search on the applied filter's objective from ``q0``, at half the steps."""
-    f0 = float(score([q0])[0])
-    if not math.isfinite(f0) or budget <= 1:
-        return q0
-    q, _ = _compass(score, replace(space, steps=space.steps / 2), q0, f0, budget - 1)
+def _refine(score: Callable[[list[np.ndarray]], np.ndarray], space: _Space, starts: list[np.ndarray],
+            budget: int) -> np.ndarray:
+    """On the applied filter's objective: score the reduced spectrum's results of every start
+    (distinct basins: the circular objective may rank them otherwise), then a compass search
+    at half the steps from the best, within ``budget`` evaluations in all."""
+    vals = score(starts)
+    j = int(np.argmin(vals))
+    if not math.isfinite(vals[j]) or budget <= len(starts):
+        return starts[j]
+    q, _ = _compass(score, replace(space, steps=space.steps / 2), starts[j], float(vals[j]), budget - len(starts))
     return q
 
 
@@ -1181,9 +1200,10 @@ def _tune(x: np.ndarray, obj: _Objective, fam: str, rng, bw, lim, exhaustive, ma
     space = _space(fam, rng, bw, lim, sp, 0.0 if allow_degenerate else MIN_FAN)
     timings = {}
     t = time.perf_counter()
-    space, q, f = _search(obj, space, rng, bw, exhaustive, maxe, nst, fixed)
+    space, qs, f = _search(obj, space, rng, bw, exhaustive, maxe, nst, fixed)
     timings["search"] = time.perf_counter() - t
     if bnd == "circular":
+        q = qs[0]
         params = _rounded(space.params(q))
         return params, float(_totals(obj, fam, [params], exact=True)[0]), space, q, timings
     b = None if bnd == "default" else bnd
@@ -1198,7 +1218,7 @@ def _tune(x: np.ndarray, obj: _Objective, fam: str, rng, bw, lim, exhaustive, ma
         return _guarded(space, score)
 
     t = time.perf_counter()
-    q = _refine(applied(part, ref), space, q, refine)
+    q = _refine(applied(part, ref), space, qs, refine)
     params = _rounded(space.params(q))
     total = _applied_total(x, design.passband(fam, **params, **extra), b, var, clean)
     timings["refine"] = time.perf_counter() - t
@@ -1241,7 +1261,7 @@ def auto(
     spatial_range: tuple[float, float] | None = None,
     allow_degenerate: bool = False,
     boundary: str | None = None,
-    refine_evaluations: int = 16,
+    refine_evaluations: int = 24,
     refine_samples: int = 2**18,
 ) -> TuneResult:
     """Tune a passband to a noisy light field by minimising SURE, without ground truth.
@@ -1359,7 +1379,7 @@ def oracle(
     spatial_range: tuple[float, float] | None = None,
     allow_degenerate: bool = False,
     boundary: str | None = None,
-    refine_evaluations: int = 16,
+    refine_evaluations: int = 24,
     refine_samples: int = 2**18,
 ) -> TuneResult:
     """The best passband of a family by the TRUE error against the clean light field.
