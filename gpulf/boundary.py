@@ -201,12 +201,8 @@ def extend(lf: np.ndarray, weight: np.ndarray | None, pad: Sequence[int], bounda
             raise ParameterError(f"pad in {name} must be in [0, {n - 1}] (a mirror of {n} views), got {p}")
     shape = extended_shape(lf.shape, pad)
     if out is None:
-        _checks.fits_in_memory(
-            f"the light field extended by {pt}, {ps} views ({boundary.mode} boundary)",
-            2.0 * math.prod(shape[:4]) * (nc + 1) * lf.dtype.itemsize,
-            "use boundary='zero' (no extension) or the spatial method (it folds taps instead)",
-        )
-        out, wout = np.empty(shape, lf.dtype), np.empty(shape[:4], lf.dtype)
+        out, wout = _allocate(shape, lf.dtype, boundary)
+
     def view(t: int, s: int):
         return lf[t, s], None if weight is None else weight[t, s]
 
@@ -259,14 +255,31 @@ def extended_shape(shape: Sequence[int], pad: Sequence[int]) -> tuple[int, ...]:
     return ext + tuple(shape[4:])
 
 
+def _allocate(shape: Sequence[int], dtype, boundary: Boundary, directory: str | os.PathLike | None = None):
+    """Empty extended arrays ``(x, w)``: in RAM (refused, before any work, where they do
+    not fit), or ``x.npy`` and ``w.npy`` memmaps in ``directory``."""
+    if directory is not None:
+        d = Path(directory)
+        return (np.lib.format.open_memmap(d / "x.npy", mode="w+", dtype=dtype, shape=tuple(shape)),
+                np.lib.format.open_memmap(d / "w.npy", mode="w+", dtype=dtype, shape=tuple(shape[:4])))
+    _checks.fits_in_memory(
+        f"the light field extended to {tuple(shape[:4])} ({boundary.mode} boundary)",
+        float(math.prod(shape[:4]) * (shape[4] + 1) * np.dtype(dtype).itemsize),
+        "use boundary='zero' (no extension) or the spatial method (it folds taps instead)",
+    )
+    return np.empty(shape, dtype), np.empty(shape[:4], dtype)
+
+
 def extend_input(lf, weight, pad: Sequence[int], boundary: Boundary, precision: str = "single",
                  directory: str | os.PathLike | None = None):
     """:func:`extend` of an unprepared light field (array, memmap, 4D or 5D) and weight, in
     the arithmetic of ``precision``: the FFT methods' input for the treatment. Non-finite
-    samples get weight 0 (:func:`gpulf.reference.prepare`, one view at a time).
+    samples get weight 0 (:func:`gpulf.reference.prepare`), one source view at a time, so
+    nothing but the extension is held whole.
 
     ``directory``: write the extension to ``x.npy`` and ``w.npy`` memmaps there (bounded
-    memory, for inputs or outputs that do not live in RAM). Returns ``(x, w)``, 5D.
+    memory, for inputs or outputs that do not live in RAM); default in-RAM arrays. Returns
+    ``(x, w)``, 5D.
     """
     dtype = np.float64 if _checks.choice("precision", precision, ("single", "double")) == "double" else np.float32
     src = lf if isinstance(lf, np.ndarray) else np.asarray(lf)
@@ -274,14 +287,9 @@ def extend_input(lf, weight, pad: Sequence[int], boundary: Boundary, precision: 
     if weight is not None and not isinstance(weight, np.ndarray):
         weight = np.asarray(weight)
     shape = extended_shape(src.shape, pad)
-    if directory is None:
-        x, w, _ = reference.prepare(src, weight, dtype=dtype)
-        return extend(x, w, pad, boundary)
-    d = Path(directory)
-    out = np.lib.format.open_memmap(d / "x.npy", mode="w+", dtype=dtype, shape=shape)
-    wout = np.lib.format.open_memmap(d / "w.npy", mode="w+", dtype=dtype, shape=shape[:4])
+    out, wout = _allocate(shape, dtype, boundary, directory)
 
-    def view(t: int, s: int):  # prepared one view at a time: a memmap is never loaded whole
+    def view(t: int, s: int):
         w = None if weight is None else np.asarray(weight[t, s])[None, None]
         x, wp, _ = reference.prepare(np.asarray(src[t, s])[None, None], w, dtype=dtype)
         return x[0, 0], None if wp is None else wp[0, 0]

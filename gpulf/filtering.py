@@ -22,6 +22,7 @@ import json
 import math
 import os
 import platform
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict
@@ -31,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from . import _arrays, _checks, design, hybrid, ops, planner, reference, stream
+from . import boundary as _boundary
 from ._atomic import atomic_path
 from ._stages import stage
 from . import backends as _backends
@@ -213,8 +215,20 @@ def _support(filter, shape, support) -> tuple[int, ...]:
     return kernel_support(filter, shape[:2])
 
 
+def _treatment(method: str, boundary, filter, grid, K):
+    """The angular boundary treatment (:mod:`gpulf.boundary`) and what it adds on each side
+    of the grid (None where it adds nothing); None, None for the circular method."""
+    if method == "circular":
+        if boundary is not None:
+            raise ParameterError(f"boundary={boundary!r} applies to the linear methods; method='circular' wraps "
+                                 "around at the borders (the toolbox's LFFilt4DFFT)")
+        return None, None
+    b = _boundary.resolve(boundary, filter)
+    return b, (_boundary.pad_for(K, grid, b) if b.extends else None)
+
+
 def _plan(shape, itemsize, mapped, K, output, limit, taps, eng, backend, device, *, precision, weighted, normalize,
-          keep_weight, out, weight_out) -> planner.Plan:
+          keep_weight, out, weight_out, extension=None) -> planner.Plan:
     nt, ns, nv, nu, nc = shape
     views = 1 if output == "slice" else nt * ns
     r = rates(eng, backend, device)
@@ -225,7 +239,7 @@ def _plan(shape, itemsize, mapped, K, output, limit, taps, eng, backend, device,
         input_mapped=mapped, weighted=weighted, normalize=normalize, return_weight=keep_weight,
         output_in_memory=not _arrays.is_stream(out), weight_in_memory=not _arrays.is_stream(weight_out),
         views_per_chunk=max(b - a for a, b in chunks),
-        spatial_stream_bytes=None if K is None else stream.footprint(shape, K[2] - 1))
+        spatial_stream_bytes=None if K is None else stream.footprint(shape, K[2] - 1), extension=extension)
 
 
 def plan(
@@ -246,6 +260,7 @@ def plan(
     input_mapped: bool | None = None,
     backend: str | None = None,
     device: str | int | None = None,
+    boundary: str | None = None,
 ) -> planner.Plan:
     """Estimate peak memory and time of each method for this call, and recommend one that fits.
 
@@ -275,6 +290,8 @@ def plan(
         array (in RAM), a ``numpy.memmap`` or a ``.npy`` path (streamed by the hybrid).
     input_mapped : the input is a memmap (default: whether ``lf`` is one).
     backend, device : the spatial kernels' backend and device (:func:`gpulf.backends.get`).
+    boundary : the angular boundary treatment, as for :func:`filter` (an extending one adds
+        the extended light field to the FFT methods' estimates).
 
     Returns
     -------
@@ -291,9 +308,11 @@ def plan(
     K = _support(filter, shape, support)
     keep = (_checks.boolean("return_weight", return_weight) or weight_out is not None
             or (isinstance(lf_shape, LightField) and output == "full"))  # a LightField result holds it
+    _, pad = _treatment("auto", boundary, filter, shape[:2], K)
+    mapped = mapped or (pad is not None and (_arrays.is_stream(out) or _arrays.is_stream(weight_out)))
     return _plan(shape, itemsize, mapped, K, output, limit, taps, get_engine(engine), backend, device,
                  precision=precision, weighted=weighted, normalize=normalize, keep_weight=keep, out=out,
-                 weight_out=weight_out)
+                 weight_out=weight_out, extension=pad)
 
 
 # --------------------------------------------------------------------------------------
@@ -329,12 +348,15 @@ def filter(
     return_info: bool = False,
     backend: str | None = None,
     device: str | int | None = None,
+    boundary: str | None = None,
 ):
     """Filter a light field by a passband with the method that fits in memory.
 
     The linear methods compute the same filter — the linear convolution with the passband's
     impulse response at support ``K`` (``reference.filter_fft(lf, filter(K), linear=True)``)
-    — normalised by the filtered weight; the spatial method may keep only the largest taps.
+    of the light field extended beyond its edge views by the angular ``boundary`` treatment
+    (:func:`gpulf.boundary.filter_reference`) — normalised by the filtered weight; the
+    spatial method may keep only the largest taps.
     ``circular`` is the toolbox's ``LFFilt4DFFT``: ``H`` at the light field's size, wrapping
     around at the borders.
 
@@ -371,6 +393,13 @@ def filter(
     return_info : bool
         Also return a dict: the method run, its estimate, the plan's table, the support.
     backend, device : spatial method: the kernel backend and device (:func:`gpulf.backends.get`).
+    boundary : {"slope", "reflect", "zero"}, optional
+        What the linear methods read beyond the edge views (:mod:`gpulf.boundary`; default
+        :data:`gpulf.boundary.DEFAULT`, ``"slope"``: the views mirrored and displaced along
+        the passband's central slope; ``"zero"``: zero padding). The FFT methods filter the
+        extended light field (in RAM, or in temporary ``.npy`` files when the input is a
+        memmap or an output is streamed) and crop; the spatial method folds each view's
+        taps. Refused with ``method="circular"``, which wraps around.
 
     Returns
     -------
@@ -399,54 +428,96 @@ def filter(
     limit = planner.limit_bytes(memory_limit)
     # the circular method needs no kernel support: a call that names it estimates only it
     K = None if method == "circular" and support is None else _support(filter, src.shape, support)
+    bnd, pad = _treatment(method, boundary, filter, (nt, ns), K)
+    # an extension for the FFT methods goes to disk when the input or an output is not in RAM
+    disk = pad is not None and (isinstance(src, np.memmap) or _arrays.is_stream(out) or _arrays.is_stream(weight_out))
     output = "full" if view is None else "slice"
-    p = _plan(src.shape, src.dtype.itemsize, isinstance(src, np.memmap), K, output, limit, taps, eng, backend, device,
-              precision=precision, weighted=weight is not None, normalize=normalize, keep_weight=keep_weight,
-              out=out, weight_out=weight_out)
+    p = _plan(src.shape, src.dtype.itemsize, isinstance(src, np.memmap) or disk, K, output, limit, taps, eng, backend,
+              device, precision=precision, weighted=weight is not None, normalize=normalize, keep_weight=keep_weight,
+              out=out, weight_out=weight_out, extension=pad)
     est = p.choose(method)
     t0 = time.perf_counter()
-    common = dict(weight=weight, clamp=clamp, min_weight=min_weight, return_weight=True)
-    if est.method == "hybrid" or (est.method == "frequency" and not eng.on_host):
-        blk = (nv, nu) if est.method == "frequency" else (est.params["block"] if block is None else block)
-        res, wres = hybrid.filter(data, filter, blk, limit, out, weight_out=weight_out if keep_weight else None,
-                                  view=view, normalize=normalize, support=K, engine=eng, precision=precision,
-                                  **common)
-    else:
-        if est.method == "spatial":
-            taps_ = taps_for(filter, K, taps)
-            if view is not None:
-                res, wres = ops.render_slice(data, taps_, view, backend=backend, device=device, **common)
-            else:
-                res, wres = ops.convolve(data, taps_, backend=backend, device=device, **common)
+    extended = pad is not None and est.method in ("frequency", "hybrid")
+    scratch = None
+    fdata, fweight, fout, fwout, fview = data, weight, out, weight_out, view  # what the FFT methods filter
+    if extended:  # (gpulf.boundary) the extended light field, cropped back below
+        scratch = tempfile.TemporaryDirectory(prefix="gpulf-boundary-") if disk else None
+        with stage("boundary"):
+            fdata, fweight = _boundary.extend_input(data, weight, pad, bnd, precision, scratch and scratch.name)
+        fout, fwout = (None if scratch is None else os.path.join(scratch.name, "out.npy")), None
+        fview = None if view is None else (view[0] + pad[0], view[1] + pad[1])
+    common = dict(clamp=clamp, min_weight=min_weight, return_weight=True)
+    streamed = est.method == "hybrid" or (est.method == "frequency" and not eng.on_host)  # into out by the hybrid
+    try:
+        if streamed:
+            blk = fdata.shape[2:4] if est.method == "frequency" else (est.params["block"] if block is None else block)
+            res, wres = hybrid.filter(fdata, filter, blk, limit, fout, weight_out=fwout if keep_weight else None,
+                                      view=fview, normalize=normalize, support=K, engine=eng, precision=precision,
+                                      weight=fweight, **common)
+            if extended:
+                res, wres = _cropped(res, wres, pad, view is not None, was_4d, out, weight_out)
         else:
-            fopts = dict(normalize=normalize, precision=precision, engine=eng, **common)
-            if est.method == "frequency":
-                with stage("design"):
-                    H = filter(tuple(K))
-                res, wres = reference.filter_fft(data, H, linear=True, **fopts)
-            elif isinstance(filter, design.Passband):  # the half spectrum a real transform needs, built as such
-                with stage("design"):
-                    H = design.half_spectrum(filter, (nt, ns, nv, nu))
-                res, wres = reference.filter_half(data, H, **fopts)
+            if est.method == "spatial":
+                taps_ = taps_for(filter, K, taps)
+                if view is not None:
+                    res, wres = ops.render_slice(data, taps_, view, weight, backend=backend, device=device,
+                                                 boundary=bnd, **common)
+                else:
+                    res, wres = ops.convolve(data, taps_, weight, backend=backend, device=device, boundary=bnd,
+                                             **common)
             else:
-                with stage("design"):
-                    H = filter((nt, ns, nv, nu))
-                res, wres = reference.filter_fft(data, H, **fopts)
-            del H
-            if view is not None:
-                res, wres = res[view], (None if wres is None else wres[view])
-        pairs = [(res, out, "out")] + ([(wres, weight_out, "weight_out")] if keep_weight and wres is not None else [])
-        res, *stored = _store(pairs)
-        wres = stored[0] if stored else wres
+                fopts = dict(weight=fweight, normalize=normalize, precision=precision, engine=eng, **common)
+                if est.method == "frequency":
+                    with stage("design"):
+                        H = filter(tuple(K))
+                    res, wres = reference.filter_fft(fdata, H, linear=True, **fopts)
+                    if extended:
+                        res, wres = _cropped(res, wres, pad, False, was_4d, None, None)
+                elif isinstance(filter, design.Passband):  # the half spectrum a real transform needs, built as such
+                    with stage("design"):
+                        H = design.half_spectrum(filter, (nt, ns, nv, nu))
+                    res, wres = reference.filter_half(data, H, **fopts)
+                else:
+                    with stage("design"):
+                        H = filter((nt, ns, nv, nu))
+                    res, wres = reference.filter_fft(data, H, **fopts)
+                del H
+                if view is not None:
+                    res, wres = res[view], (None if wres is None else wres[view])
+        if extended or not streamed:  # in RAM (or cropped from the scratch files): stored now
+            keep = [(wres, weight_out, "weight_out")] if keep_weight and wres is not None else []
+            res, *stored = _store([(res, out, "out")] + keep)
+            wres = stored[0] if stored else wres
+    finally:
+        if scratch is not None:
+            scratch.cleanup()
     if not keep_weight:
         wres = None
     info = {"method": est.method, "estimate": asdict(est), "plan": p.table(),
-            "support": None if K is None else tuple(K),
+            "support": None if K is None else tuple(K), "boundary": None if bnd is None else bnd.to_dict(),
             "seconds": time.perf_counter() - t0}
     if view is None:
         res = like(template, res, wres)
     extra = ((wres,) if return_weight else ()) + ((info,) if return_info else ())
     return (res, *extra) if extra else res
+
+
+def _cropped(res: np.ndarray, wres, pad: Sequence[int], image: bool, was_4d: bool, out, weight_out):
+    """The light field's samples of a result on the extended grid (:func:`gpulf.boundary.crop`;
+    for one view ``image``, its spatial margins cut), in the input's form: views where they
+    are copied into ``out`` / ``weight_out`` next (slab by slab, from a memmap on disk),
+    new in-RAM arrays where those are None."""
+    pt, ps, mv, mu = pad
+    if image:
+        res = res[mv:res.shape[0] - mv, mu:res.shape[1] - mu]
+        wres = None if wres is None else wres[mv:wres.shape[0] - mv, mu:wres.shape[1] - mu]
+    else:
+        res = _boundary.crop(res, pad)
+        wres = None if wres is None else _boundary.crop(wres, pad)
+    res = res[..., 0] if was_4d else res
+    res = np.ascontiguousarray(res) if out is None else res
+    wres = np.ascontiguousarray(wres) if wres is not None and weight_out is None else wres
+    return res, wres
 
 
 def _store(pairs: list[tuple[np.ndarray, Any, str]]) -> list[np.ndarray]:

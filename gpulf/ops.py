@@ -78,7 +78,8 @@ def render_slice(
       ``p_i = (t0 + dt_i, s0 + ds_i, v + dv_i, u + du_i)`` over in-bounds samples;
       memory beyond the input: the output image and the taps.
     - ``fft``: the exact slice by 2D FFTs (:mod:`gpulf.slice_fft`): for a passband, equal to
-      ``gpulf.filter(lf, passband, method="frequency")[t0, s0]`` to float32 round-off.
+      ``gpulf.filter(lf, passband, method="frequency", boundary="zero")[t0, s0]`` to float32
+      round-off (it takes no other angular boundary).
     - ``auto`` (default): for taps, ``spatial``; for a passband, the one :func:`plan_view`
       estimates faster on this machine.
 
@@ -307,7 +308,7 @@ class Renderer:
         if not callable(filt):
             raise ParameterTypeError(
                 f"filter must be gpulf.fir.Taps or a callable shape -> H (a Passband), got {type(filt).__name__}")
-        nt, ns = self._x.shape[:2]
+        nt, ns = self.shape[:2]  # (a memmap input has no prepared copy)
         K = _kernel_support(filt, (nt, ns)) if support is None else tuple(_checks.shape("support", support, 4))
         key = (_slice_fft._key(filt), K, keep)
         if key not in self._taps:

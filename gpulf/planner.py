@@ -97,6 +97,10 @@ FREQUENCY_PASSES = 8.0
 CIRCULAR_PASSES = 5.0
 #: per tile sample and channel
 HYBRID_PASSES = 8.0
+#: an extending angular boundary (:mod:`gpulf.boundary`), per byte of the extension and of
+#: the input: each source view prepared and weighted, up to four bilinear terms summed and
+#: normalised per extended view (not fitted: an upper count)
+BOUNDARY_PASSES = 8.0
 #: per input sample and channel (checks, the contiguous float32 copy)
 SPATIAL_PASSES = 4.0
 #: passes over each array a transform pass allocates (page faults, and the copy into a padded one)
@@ -963,6 +967,7 @@ def plan(
     weight_in_memory: bool = True,
     views_per_chunk: int = 1,
     spatial_stream_bytes: int | None = None,
+    extension: Sequence[int] | None = None,
 ) -> Plan:
     """Estimate peak memory and time of each method, and recommend one that fits.
 
@@ -993,6 +998,13 @@ def plan(
         reads band by band (``gpulf.stream.footprint``); None counts the input as read whole.
     views_per_chunk : output views per launch of the spatial kernels (the backend's
         chunking of this job).
+    extension : (pt, ps, mv, mu), optional
+        An angular boundary treatment that extends the grid (:mod:`gpulf.boundary`): the
+        views and pixels added on each side. The FFT methods then filter the extended light
+        field, weighted, in the compute type: held in RAM beside them (or, ``input_mapped``,
+        a memmap on disk), their output cropped into a copy of the light field's size; it
+        is built one view at a time (``BOUNDARY_PASSES`` passes over it). The spatial
+        method folds its taps instead and is estimated as without.
 
     Returns
     -------
@@ -1020,31 +1032,56 @@ def plan(
     est = []
     if K is not None:  # the linear methods
         ntaps = tap_count(taps, K)
+        # an extending boundary: the FFT methods run on the extended light field (held beside
+        # them, unless mapped), weighted, in the compute type; their output is cropped into a copy
+        fshape, held, fheld, fhkw, ftkw, fkeep = shape, 0, 0, hkw, tkw, keep
+        if extension is not None and any(extension):
+            pt, ps, mv, mu = (int(p) for p in extension)
+            fshape = (nt + 2 * pt, ns + 2 * ps, nv + 2 * mv, nu + 2 * mu, nc)
+            rb = 8 if _double(precision) else 4
+            ext = rb * math.prod(fshape[:4]) * (nc + 1)
+            # the cropped copy in RAM (a streamed output is copied into slab by slab)
+            crop = rb * (1 if view else nt * ns) * nv * nu * (nc + 1) if output_in_memory else 0
+            held = (0 if input_mapped else ext) + crop  # the hybrid reads a mapped extension slab by slab
+            fheld = ext + crop + in_bytes  # the frequency method reads it whole, and the source was read
+            fhkw = {**hkw, "weighted": True, "in_itemsize": rb}
+            if input_mapped:  # the extension on disk: the hybrid streams into a file beside it
+                fhkw.update(output_in_memory=False, weight_in_memory=False)
+            ftkw = {**tkw, "weighted": True, "in_itemsize": rb}
+            fkeep = {**keep, "weighted": True, "input_bytes": 0}
+            ext_seconds = BOUNDARY_PASSES * (ext + in_bytes + nt * ns * nv * nu * nc * in_itemsize) / rates.stream
+        fv, fu = fshape[2], fshape[3]
         if eng.on_host:
-            fq = frequency_footprint(shape, K, **keep)
-            fl = hybrid_flops(shape, K, (nv, nu), "scipy", normalize=normalize, weighted=weighted)
-            seconds = frequency_seconds(shape, K, rates, weighted=weighted, **kw)
-            est.append(Estimate("frequency", fq["host"], fl, seconds, fq["host"] <= limit,
+            fq = frequency_footprint(fshape, K, **fkeep)
+            fl = hybrid_flops(fshape, K, (fv, fu), "scipy", normalize=normalize, weighted=fkeep["weighted"])
+            seconds = frequency_seconds(fshape, K, rates, weighted=fkeep["weighted"], **kw)
+            est.append(Estimate("frequency", fq["host"] + fheld, fl, seconds, fq["host"] + fheld <= limit,
                                 {"fft_shape": fq["fft_shape"]}))
         else:  # on a GPU engine the frequency method is the hybrid's single block
-            one = hybrid_footprint(shape, K, (nv, nu), eng, batch=hybrid_batch(shape, K, (nv, nu), limit, eng, **hkw),
-                                   **hkw)
-            fl = hybrid_flops(shape, K, (nv, nu), eng, normalize=normalize, view=view, weighted=weighted)
-            fits = one["host"] <= limit and (dev_limit is None or one["device"] <= dev_limit)
-            est.append(Estimate("frequency", one["host"], fl, hybrid_seconds(shape, K, (nv, nu), rates, eng, **tkw),
-                                fits, {"fft_shape": one["fft_shape"], "engine": eng.name}, one["device"]))
+            one = hybrid_footprint(fshape, K, (fv, fu), eng,
+                                   batch=hybrid_batch(fshape, K, (fv, fu), limit - held, eng, **fhkw), **fhkw)
+            fl = hybrid_flops(fshape, K, (fv, fu), eng, normalize=normalize, view=view, weighted=fhkw["weighted"])
+            fits = one["host"] + held <= limit and (dev_limit is None or one["device"] <= dev_limit)
+            est.append(Estimate("frequency", one["host"] + held, fl,
+                                hybrid_seconds(fshape, K, (fv, fu), rates, eng, **ftkw), fits,
+                                {"fft_shape": one["fft_shape"], "engine": eng.name}, one["device"]))
 
-        blk = best_block(shape, K, limit, eng, device_limit=dev_limit, **hkw)
+        blk = best_block(fshape, K, limit - held, eng, device_limit=dev_limit, **fhkw)
         fits = blk is not None
         if blk is None:
-            blk = smallest_block(shape, K, eng)
-        batch = hybrid_batch(shape, K, blk, limit, eng, device_limit=dev_limit, **hkw)
-        hf = hybrid_footprint(shape, K, blk, eng, batch=batch, **hkw)
-        est.append(Estimate("hybrid", hf["host"],
-                            hybrid_flops(shape, K, blk, eng, normalize=normalize, view=view, weighted=weighted),
-                            hybrid_seconds(shape, K, blk, rates, eng, **tkw), fits,
+            blk = smallest_block(fshape, K, eng)
+        batch = hybrid_batch(fshape, K, blk, limit - held, eng, device_limit=dev_limit, **fhkw)
+        hf = hybrid_footprint(fshape, K, blk, eng, batch=batch, **fhkw)
+        est.append(Estimate("hybrid", hf["host"] + held,
+                            hybrid_flops(fshape, K, blk, eng, normalize=normalize, view=view,
+                                         weighted=fhkw["weighted"]),
+                            hybrid_seconds(fshape, K, blk, rates, eng, **ftkw), fits,
                             {"block": hf["block"], "batch": batch, "fft_shape": hf["fft_shape"], "engine": eng.name},
                             hf["device"]))
+        if fshape is not shape:
+            for e in est:
+                e.seconds += ext_seconds
+                e.params["extended"] = fshape[:4]
 
         sp = spatial_footprint(shape, K, ntaps, output=output, views_per_chunk=views_per_chunk, input_bytes=in_bytes,
                                weighted=weighted, return_weight=return_weight,

@@ -17,8 +17,8 @@ spectra: it is the inverse of ``FFT2(image indicator) * sum of the kernel slices
 Cost (``V`` = in-grid source views, ``C'`` = channels plus the weight if a map is given,
 ``F = Lv Lu`` the padded view size): the first view ``V C'`` forward 2D transforms and ``V``
 kernel-slice transforms; every view ``V C' F / 2`` complex multiply-adds and ``C'`` inverse
-transforms. The result equals ``gpulf.filter(lf, passband, method="frequency")[t0, s0]`` to
-float32 round-off of the transforms (tests/test_slice_fft.py).
+transforms. The result equals ``gpulf.filter(lf, passband, method="frequency", boundary="zero")[t0, s0]``
+(zero angular padding: it folds no taps) to float32 round-off of the transforms (tests/test_slice_fft.py).
 """
 
 from __future__ import annotations

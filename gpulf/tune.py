@@ -1118,7 +1118,7 @@ def _applied_total(x: np.ndarray, pb: design.Passband, bnd: Any, var: np.ndarray
     mean variance ``s_c`` stands for the per-sample one (exact where ``A_ii`` is constant).
     """
     from . import boundary as _boundary
-    from .planner import filter as _filter
+    from .filtering import filter as _filter
 
     grid = x.shape[:2]
     K = fir.kernel_support(pb, grid)

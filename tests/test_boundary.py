@@ -87,6 +87,23 @@ def test_every_method_equals_the_extension_oracle(mode):
     assert np.abs(r.render_slice(taps, (0, 5), boundary=mode, clamp=False) - ref[0, 5]).max() < 2e-5
 
 
+def test_memmaps_views_and_passbands_through_ops(tmp_path):
+    """A memory-mapped input (read band by band) folds the same taps; a passband given to
+    render_slice is designed and folded; the exact slice by FFTs refuses a folding boundary."""
+    ref = oracle(LF, PB, K, "slope", 0.55)
+    np.save(tmp_path / "lf.npy", LF)
+    mm = np.load(tmp_path / "lf.npy", mmap_mode="r")
+    taps = fir.design(PB, support=K)
+    assert np.abs(ops.convolve(mm, taps, boundary="slope", backend="numpy", clamp=False) - ref).max() < 2e-5
+    one = ops.render_slice(mm, PB, (1, 5), support=K, boundary="slope", backend="numpy", clamp=False)
+    assert np.abs(one - ref[1, 5]).max() < 2e-5
+    img, info = ops.render_slice(LF, PB, (1, 5), support=K, boundary="slope", backend="numpy", clamp=False,
+                                 return_info=True)
+    assert info["method"] == "spatial" and np.abs(img - ref[1, 5]).max() < 2e-5
+    with pytest.raises(ParameterError, match="method='fft' .* computes boundary='zero' only"):
+        ops.render_slice(LF, PB, (1, 5), method="fft", boundary="slope")
+
+
 def test_zero_is_the_plain_linear_filter():
     y = gpulf.filter(LF, PB, method="frequency", boundary="zero", support=K, clamp=False)
     ref = reference.filter_fft(LF, PB(K), linear=True, clamp=False, precision="double")

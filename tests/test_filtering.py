@@ -17,6 +17,7 @@ from gpulf import LightField, design, filtering, fir, planner
 from gpulf.cli import main
 from gpulf.errors import ParameterError, ParameterTypeError, ResourceError
 from gpulf.geometry import Geometry
+from gpulf.boundary import filter_reference
 from gpulf.reference import filter_fft
 
 HYPERFAN = design.passband("hyperfan", slope1=0, slope2=1, bw=0.08)
@@ -39,9 +40,11 @@ def small():
     lf = rng.random((3, 3, 24, 20, 3), dtype=np.float32)
     lf[1, 1, 3, 4, 0] = np.nan
     w = (rng.random((3, 3, 24, 20)) > 0.1).astype(np.float32)
-    ref, wref = filter_fft(lf, HYPERFAN(SMALL_K), w, linear=True, return_weight=True)
+    # what the linear methods apply: the light field extended by the default angular boundary
+    ref, wref = filter_reference(lf, HYPERFAN, w, support=SMALL_K, return_weight=True)
+    zero, wzero = filter_fft(lf, HYPERFAN(SMALL_K), w, linear=True, return_weight=True)
     circ, wcirc = filter_fft(lf, HYPERFAN(lf.shape[:4]), w, return_weight=True)
-    return lf, w, {"linear": (ref, wref), "circular": (circ, wcirc)}
+    return lf, w, {"linear": (ref, wref), "zero": (zero, wzero), "circular": (circ, wcirc)}
 
 
 def _want(refs, method):
@@ -143,6 +146,56 @@ def test_every_method_equals_the_reference(small, method):
     assert "| circular |" in info["plan"]
 
 
+@pytest.mark.parametrize("method", LINEAR)
+def test_zero_boundary_is_the_zero_padded_linear_filter(small, method):
+    """``boundary="zero"``: the plain linear convolution (DESIGN.md), every linear method,
+    whole and one view."""
+    lf, w, refs = small
+    want, wwant = refs["zero"]
+    got, wgot = gpulf.filter(lf, HYPERFAN, method, "1GiB", weight=w, support=SMALL_K, return_weight=True,
+                             boundary="zero")
+    np.testing.assert_allclose(got, want, atol=1e-4)
+    np.testing.assert_allclose(wgot, wwant, atol=1e-4)
+    img = gpulf.filter(lf, HYPERFAN, method, "1GiB", weight=w, support=SMALL_K, view=(0, 2), boundary="zero")
+    np.testing.assert_allclose(img, want[0, 2], atol=1e-4)
+
+
+@pytest.mark.parametrize("method", LINEAR)
+def test_one_view_with_the_boundary_is_that_view_of_the_whole(small, method, tmp_path):
+    lf, w, refs = small
+    want, wwant = refs["linear"]
+    img, wimg = gpulf.filter(lf, HYPERFAN, method, "1GiB", weight=w, support=SMALL_K, view=(2, 0),
+                             return_weight=True)
+    np.testing.assert_allclose(img, want[2, 0], atol=1e-4)
+    np.testing.assert_allclose(wimg, wwant[2, 0], atol=1e-4)
+    # a memmap in and out: the extension goes to temporary files, removed after
+    mm = np.lib.format.open_memmap(tmp_path / "in.npy", mode="w+", dtype=np.float32, shape=lf.shape)
+    mm[...] = np.nan_to_num(lf)
+    mm.flush()
+    x = np.load(tmp_path / "in.npy", mmap_mode="r")
+    ref = filter_reference(x, HYPERFAN, w, support=SMALL_K)
+    got = gpulf.filter(x, HYPERFAN, method, "1GiB", weight=w, support=SMALL_K, out=tmp_path / "out.npy")
+    np.testing.assert_allclose(np.load(tmp_path / "out.npy"), ref, atol=1e-4)
+    assert isinstance(got, np.memmap) and sorted(p.name for p in tmp_path.iterdir()) == ["in.npy", "out.npy"]
+
+
+def test_the_plan_counts_the_extension(small):
+    lf, _, _ = small
+    zero = gpulf.plan(lf, HYPERFAN, "full", "1GiB", support=SMALL_K, boundary="zero")
+    slope = gpulf.plan(lf, HYPERFAN, "full", "1GiB", support=SMALL_K)
+    # slope 0.5 at the centre of the fan: 2 views on each side, and ceil(0.5 (2 2 - 1)) = 2 pixels
+    ext = 4 * 7 * 7 * 28 * 24 * 4  # float32, (C + 1) channels
+    for m in ("frequency", "hybrid"):
+        assert slope[m].memory >= zero[m].memory + ext and slope[m].params["extended"] == (7, 7, 28, 24)
+    assert slope["spatial"].memory == zero["spatial"].memory  # folded taps, no extension
+
+
+def test_circular_refuses_a_boundary(small):
+    lf, _, _ = small
+    with pytest.raises(ParameterError, match="boundary='slope' applies to the linear methods"):
+        gpulf.filter(lf, HYPERFAN, "circular", boundary="slope")
+
+
 @pytest.mark.parametrize("method", planner.METHODS)
 def test_a_lightfield_in_gives_a_lightfield_out(small, method):
     lf, w, refs = small
@@ -212,7 +265,7 @@ def test_unnormalised_filtering_never_picks_spatial(small):
 
 def test_double_precision_never_picks_the_float32_kernels(small):
     lf, _, _ = small
-    ref = filter_fft(lf, HYPERFAN(SMALL_K), linear=True)
+    ref = filter_reference(lf, HYPERFAN, support=SMALL_K)
     for out in ("slice", "full"):
         p = gpulf.plan(lf, HYPERFAN, out, "1GiB", support=SMALL_K, precision="double")
         assert not p["spatial"].fits and p.recommended in ("frequency", "hybrid")

@@ -30,18 +30,18 @@ def noisy(shape, seed, nan=5):
 def test_equals_the_frequency_method(shape, weighted, view):
     lf = noisy(shape, 1)
     w = np.random.default_rng(2).uniform(0.5, 1, shape[:4]).astype(np.float32) if weighted else None
-    ref, wref = gpulf.filter(lf, HF, "frequency", weight=w, return_weight=True, clamp=False)
+    ref, wref = gpulf.filter(lf, HF, "frequency", weight=w, return_weight=True, clamp=False, boundary="zero")
     out, wout = gpulf.render_slice(lf, HF, view, w, method="fft", clamp=False, return_weight=True)
     assert out.shape == ref.shape[2:] and out.dtype == np.float32
     np.testing.assert_allclose(out, ref[view], atol=1e-5, rtol=0)
     np.testing.assert_allclose(wout, wref[view], atol=1e-5, rtol=0)
     clamped = gpulf.render_slice(lf, HF, view, w, method="fft")
-    np.testing.assert_allclose(clamped, gpulf.filter(lf, HF, "frequency", weight=w)[view], atol=1e-5, rtol=0)
+    np.testing.assert_allclose(clamped, gpulf.filter(lf, HF, "frequency", weight=w, boundary="zero")[view], atol=1e-5, rtol=0)
 
 
 def test_double_precision_and_every_view_of_a_renderer():
     lf = noisy((4, 4, 16, 18, 2), 3)
-    ref = gpulf.filter(lf.astype(np.float64), HF, "frequency", precision="double", clamp=False)
+    ref = gpulf.filter(lf.astype(np.float64), HF, "frequency", precision="double", clamp=False, boundary="zero")
     r = ops.Renderer(lf.astype(np.float64), precision="double", backend="numpy", upload=False)
     for view in [(t, s) for t in range(4) for s in range(4)]:
         np.testing.assert_allclose(r.render_slice(HF, view, method="fft", clamp=False), ref[view], atol=1e-12, rtol=0)
@@ -81,7 +81,7 @@ def test_auto_picks_the_faster_estimate_and_says_why():
     other = info["spatial" if info["choice"] == "fft" else "fft"]
     assert other is None or chosen <= other["seconds"]
     assert "estimated" in info["reason"]
-    ref = gpulf.filter(lf, HF, "frequency")[2, 2]
+    ref = gpulf.filter(lf, HF, "frequency", boundary="zero")[2, 2]
     np.testing.assert_allclose(out, ref, atol=1e-5)
     # taps are a spatial filter: auto runs the kernels
     _, info = gpulf.render_slice(lf, fir.Taps([[0, 0, 0, 0]], [1.0]), return_info=True)
@@ -128,4 +128,4 @@ def test_fft_filters_by_the_whole_kernel():
     # with auto, keep sizes the spatial candidate; an fft pick is still exact
     out, info = gpulf.render_slice(lf, HF, (1, 1), keep=0.1, return_info=True)
     if info["method"] == "fft":
-        np.testing.assert_allclose(out, gpulf.filter(lf, HF, "frequency")[1, 1], atol=1e-5)
+        np.testing.assert_allclose(out, gpulf.filter(lf, HF, "frequency", boundary="zero")[1, 1], atol=1e-5)
