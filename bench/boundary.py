@@ -23,7 +23,7 @@ Three measurements:
    SURE *for that treatment* (``gpulf.tune.auto(boundary=...)``: the circular and windowed
    filters on the circular objective), applied with it; PSNR over all views, of the centre
    view and of the edge views, with the tuning and filtering times.
-3. **Cost**: one filtering of a 9x9x128x128x3 and a 10x10x256x256x3 light field by each
+3. **Cost**: one filtering of a 9x9x128x128x3 and a 10x10x128x128x3 light field by each
    treatment, ``gpulf.filter`` frequency and hybrid methods, best of ``--repeat``, as a ratio
    to ``zero`` measured in the same run.
 
@@ -136,7 +136,7 @@ def denoising(args) -> list[dict]:
 def cost(repeat: int) -> list[dict]:
     pb = passband("hyperfan", slope1=0.4, slope2=0.8, bw=0.05, hypercone_bw=0.03, spatial_bw=0.3)
     rows = []
-    for shape in ((9, 9, 128, 128, 3), (10, 10, 256, 256, 3)):
+    for shape in ((9, 9, 128, 128, 3), (10, 10, 128, 128, 3)):
         x = np.random.default_rng(1).random(shape).astype(np.float32)
         for method in ("frequency", "hybrid"):
             base = None

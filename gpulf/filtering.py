@@ -37,7 +37,7 @@ from ._atomic import atomic_path
 from ._stages import stage
 from . import backends as _backends
 from .backends import base as _backend_base
-from .errors import ParameterError, ParameterTypeError
+from .errors import OutputError, ParameterError, ParameterTypeError
 from .fftengine import Engine, get_engine
 from .fir import Taps, kernel_support
 from .fir import design as fir_design
@@ -443,7 +443,13 @@ def filter(
     if extended:  # (gpulf.boundary) the extended light field, cropped back below
         scratch = tempfile.TemporaryDirectory(prefix="gpulf-boundary-") if disk else None
         with stage("boundary"):
-            fdata, fweight = _boundary.extend_input(data, weight, pad, bnd, precision, scratch and scratch.name)
+            try:
+                fdata, fweight = _boundary.extend_input(data, weight, pad, bnd, precision, scratch and scratch.name)
+            except OSError as exc:  # only the temporary files (in $TMPDIR) can fail to be written
+                scratch.cleanup()
+                raise OutputError(f"cannot write the light field extended for boundary={bnd.mode!r} under "
+                                  f"{scratch.name}: {exc.strerror or exc} (set TMPDIR to a folder with room, or "
+                                  "use boundary='zero')") from exc
         fout, fwout = (None if scratch is None else os.path.join(scratch.name, "out.npy")), None
         fview = None if view is None else (view[0] + pad[0], view[1] + pad[1])
     common = dict(clamp=clamp, min_weight=min_weight, return_weight=True)

@@ -251,7 +251,7 @@ def test_other_options_write_beside_earlier_results_and_the_manifest_stays_true(
 
     def check(entry, lf):
         pb = design.Passband.from_dict(entry["spec"]["passband"])
-        want = reference.filter_fft(lf.data, pb(kernel_support(pb, lf.views)), lf.weight, linear=True)
+        want = filter_reference(lf.data, pb, lf.weight, support=kernel_support(pb, lf.views))
         np.testing.assert_allclose(io.read(entry["output"]).data, want, atol=1e-5)
         if entry["png"] is not None:
             ref = tmp_path / "ref.png"

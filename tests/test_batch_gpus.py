@@ -4,7 +4,8 @@ The GPUs are fakes: an ``nvidia-smi`` script on PATH that lists three, and worke
 them by CUDA_VISIBLE_DEVICES that compute on their CPU (host FFT engines). What is checked is
 the machinery: which GPUs are found, one worker per GPU pinned to it, GPU tasks spread over
 them, the manifest naming each job's GPU, resume, and results equal to the in-memory
-``reference.filter_fft(..., linear=True)`` oracle. One fake-GPU cluster is shared by the module.
+``reference.filter_fft(..., linear=True)`` oracle (for the jobs, of the light field extended by
+gpulf.filter's angular boundary: ``gpulf.boundary.filter_reference``). One fake-GPU cluster is shared by the module.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ distributed = pytest.importorskip("distributed")
 from gpulf import LightField, batch, design, io, reference  # noqa: E402
 from gpulf.batch import _gpus  # noqa: E402
 from gpulf.batch import manifest as mf  # noqa: E402
+from gpulf.boundary import filter_reference  # noqa: E402
 from gpulf.errors import BackendError, MissingDependencyError, ParameterError, ParameterTypeError  # noqa: E402
 from gpulf.fir import kernel_support  # noqa: E402
 from gpulf.pipeline import FilterSpec  # noqa: E402
@@ -84,7 +86,7 @@ def _inputs(folder: Path, n: int) -> list[Path]:
 
 def _oracle(path) -> np.ndarray:
     lf = io.read(path)
-    return reference.filter_fft(lf.data, PB(kernel_support(PB, lf.views)), lf.weight, linear=True)
+    return filter_reference(lf.data, PB, lf.weight, support=kernel_support(PB, lf.views))  # gpulf.filter's
 
 
 # --------------------------------------------------------------------------------------

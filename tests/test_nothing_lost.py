@@ -255,9 +255,11 @@ def small_input(tmp_path_factory):
 KIB64 = 64 * 1024
 WRITERS = {
     "filter-npz": (["filter", "{inp}", "{fs}/out.npz", "--plane", "0", "--method", "frequency"], "out.npz", KIB64),
+    # the streamed .npy itself (zero angular padding: the other treatments write an extended copy
+    # to $TMPDIR first, which the file size limit would stop before the output)
     "filter-npy-hybrid": (["filter", "{inp}", "{fs}/out.npy", "--plane", "0", "--method", "hybrid",
-                           "--memory-limit", "60MB"], "out.npy", KIB64),
-    "filter-npy-auto": (["filter", "{inp}", "{fs}/out.npy", "--plane", "0"], "out.npy", KIB64),
+                           "--memory-limit", "60MB", "--boundary", "zero"], "out.npy", KIB64),
+    "filter-npy-auto": (["filter", "{inp}", "{fs}/out.npy", "--plane", "0", "--boundary", "zero"], "out.npy", KIB64),
     "filter-png": (["filter", "{inp}", "{fs}/out.png", "--plane", "0", "--method", "frequency"], "out.png", 0),
     "filter-tif": (["filter", "{inp}", "{fs}/out.tif", "--plane", "0", "--method", "frequency"], "out.tif", 0),
     "render-png": (["render", "{inp}", "{fs}/out.png", "--plane", "0", "--backend", "numpy"], "out.png", 0),

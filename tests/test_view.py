@@ -254,9 +254,9 @@ def spatial_oracle(lf, pb, keep, view, backend=None, device=None):
 
 def exact_oracle(lf, pb, view):
     """The exact view, ``gpulf.render_slice(method="fft")``, after checking it against the
-    whole light field filtered by ``gpulf.filter(method="frequency")``."""
+    whole light field filtered by ``gpulf.filter(method="frequency", boundary="zero")``."""
     out = gpulf.render_slice(lf, pb, view, method="fft")
-    full = gpulf.filter(lf.data, pb, method="frequency", weight=lf.weight)[view]
+    full = gpulf.filter(lf.data, pb, method="frequency", weight=lf.weight, boundary="zero")[view]
     assert np.abs(out - full).max() < 1e-5  # float32 round-off of the transforms
     return to_uint8(out[..., 0] if out.shape[-1] == 1 else out)
 

@@ -48,9 +48,10 @@ def add_parser(sub) -> None:
     g.add_argument("--precision", choices=("float32", "float16", "int16"), default="float32",
                    help="weights and arithmetic of the renderer; int16: fixed point with 32-bit sums, for "
                         "devices without an FPU (default float32)")
-    # spec_from_args (shared with gpulf filter) reads the method options, which an export has no use for
+    # spec_from_args (shared with gpulf filter) reads the method options, which an export has no use for;
+    # the exported renderer sums its taps as they are (zero angular padding): --auto tunes for that
     p.set_defaults(run=run, method="spatial", memory_limit=None, backend=None, device=None, engine=None,
-                   backscatter=None, backscatter_sigma=None, no_clamp=False)
+                   backscatter=None, backscatter_sigma=None, no_clamp=False, boundary="zero", transpose=False)
 
 
 def _filter(args: argparse.Namespace):

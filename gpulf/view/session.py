@@ -10,7 +10,8 @@ they show), then answers the page:
   field resident on the device (one :class:`~gpulf.ops.Renderer` at a time: a new backend
   replaces the old one and its device copy);
 - the exact method renders the view by 2D FFTs on the same :class:`~gpulf.ops.Renderer`
-  (``method="fft"``: equal to ``gpulf.filter(lf, passband, method="frequency")[t, s]``, no
+  (``method="fft"``: equal to ``gpulf.filter(lf, passband, method="frequency",
+  boundary="zero")[t, s]``, no
   taps dropped; the views' spectra stay resident for the next render);
 - :meth:`Session.focus` estimates the slope at a clicked pixel (:func:`~gpulf.view.focus.local_slope`).
 

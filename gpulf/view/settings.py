@@ -171,9 +171,9 @@ class Settings:
         dict
             ``spatial``: ``gpulf render --method spatial`` with the kept taps and backend;
             ``exact``: ``gpulf render --method fft`` (the exact view by 2D FFTs, as the page's
-            exact method computes it); ``filter``: ``gpulf filter --method frequency``, the
-            whole light field filtered exactly, of which the view equals ``exact`` to float32
-            round-off; ``current``: ``spatial`` or ``exact``, as the settings' method says.
+            exact method computes it); ``filter``: ``gpulf filter --method frequency --boundary
+            zero``, the whole light field filtered exactly, of which the view equals ``exact``
+            to float32 round-off; ``current``: ``spatial`` or ``exact``, as the settings' method says.
         """
         view = ["--view", str(self.view[0]), str(self.view[1])]
         pb = self._passband_args()
@@ -184,7 +184,7 @@ class Settings:
             if self.device is not None:
                 spatial += ["--device", str(self.device)]
         exact = [*head, "--method", "fft"]
-        whole = ["gpulf", "filter", source, output, *pb, "--method", "frequency", *view]
+        whole = ["gpulf", "filter", source, output, *pb, "--method", "frequency", "--boundary", "zero", *view]
         lines = {"spatial": shlex.join(spatial), "exact": shlex.join(exact), "filter": shlex.join(whole)}
         lines["current"] = lines[self.method]
         return lines
