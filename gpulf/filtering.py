@@ -309,7 +309,6 @@ def plan(
     keep = (_checks.boolean("return_weight", return_weight) or weight_out is not None
             or (isinstance(lf_shape, LightField) and output == "full"))  # a LightField result holds it
     _, pad = _treatment("auto", boundary, filter, shape[:2], K)
-    mapped = mapped or (pad is not None and (_arrays.is_stream(out) or _arrays.is_stream(weight_out)))
     return _plan(shape, itemsize, mapped, K, output, limit, taps, get_engine(engine), backend, device,
                  precision=precision, weighted=weighted, normalize=normalize, keep_weight=keep, out=out,
                  weight_out=weight_out, extension=pad)
@@ -429,11 +428,11 @@ def filter(
     # the circular method needs no kernel support: a call that names it estimates only it
     K = None if method == "circular" and support is None else _support(filter, src.shape, support)
     bnd, pad = _treatment(method, boundary, filter, (nt, ns), K)
-    # an extension for the FFT methods goes to disk when the input or an output is not in RAM
+    # an extension for the FFT methods goes to disk when the input or an output is not in RAM (as planned)
     disk = pad is not None and (isinstance(src, np.memmap) or _arrays.is_stream(out) or _arrays.is_stream(weight_out))
     output = "full" if view is None else "slice"
-    p = _plan(src.shape, src.dtype.itemsize, isinstance(src, np.memmap) or disk, K, output, limit, taps, eng, backend,
-              device, precision=precision, weighted=weight is not None, normalize=normalize, keep_weight=keep_weight,
+    p = _plan(src.shape, src.dtype.itemsize, isinstance(src, np.memmap), K, output, limit, taps, eng, backend, device,
+              precision=precision, weighted=weight is not None, normalize=normalize, keep_weight=keep_weight,
               out=out, weight_out=weight_out, extension=pad)
     est = p.choose(method)
     t0 = time.perf_counter()

@@ -1001,9 +1001,10 @@ def plan(
     extension : (pt, ps, mv, mu), optional
         An angular boundary treatment that extends the grid (:mod:`gpulf.boundary`): the
         views and pixels added on each side. The FFT methods then filter the extended light
-        field, weighted, in the compute type: held in RAM beside them (or, ``input_mapped``,
-        a memmap on disk), their output cropped into a copy of the light field's size; it
-        is built one view at a time (``BOUNDARY_PASSES`` passes over it). The spatial
+        field, weighted, in the compute type: held in RAM beside them (or in temporary files
+        where the input is mapped or an output streamed), their output cropped into a copy
+        of the light field's size; it is built one view at a time (``BOUNDARY_PASSES``
+        passes over it). The spatial
         method folds its taps instead and is estimated as without.
 
     Returns
@@ -1042,11 +1043,13 @@ def plan(
             ext = rb * math.prod(fshape[:4]) * (nc + 1)
             # the cropped copy in RAM (a streamed output is copied into slab by slab)
             crop = rb * (1 if view else nt * ns) * nv * nu * (nc + 1) if output_in_memory else 0
-            held = (0 if input_mapped else ext) + crop  # the hybrid reads a mapped extension slab by slab
+            # on disk (temporary files) when the input or an output is not in RAM
+            on_disk = input_mapped or not output_in_memory or not weight_in_memory
+            held = (0 if on_disk else ext) + crop  # the hybrid reads a mapped extension slab by slab
             fheld = ext + crop + in_bytes  # the frequency method reads it whole, and the source was read
             fhkw = {**hkw, "weighted": True, "in_itemsize": rb}
-            if input_mapped:  # the extension on disk: the hybrid streams into a file beside it
-                fhkw.update(output_in_memory=False, weight_in_memory=False)
+            if on_disk:  # the hybrid reads the mapped extension and streams into a file beside it
+                fhkw.update(input_mapped=True, output_in_memory=False, weight_in_memory=False)
             ftkw = {**tkw, "weighted": True, "in_itemsize": rb}
             fkeep = {**keep, "weighted": True, "input_bytes": 0}
             ext_seconds = BOUNDARY_PASSES * (ext + in_bytes + nt * ns * nv * nu * nc * in_itemsize) / rates.stream
