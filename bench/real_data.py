@@ -17,7 +17,7 @@ capture itself, with its own noise and demosaicing artefacts).
 
 Filters, each tuned by :func:`gpulf.tune.auto` (SURE with the noise level and slope range
 estimated from the noisy light field: no ground truth) and applied by :func:`gpulf.filter`
-(frequency method, the default angular boundary ``slope``, output clamped to [0, 1]):
+(frequency method, the angular boundary ``slope``, output clamped to [0, 1]):
 
 - ``hyperfan``: the hyperfan with its spatial band tuned (``spatial_bw``; none where none is
   better);
@@ -65,6 +65,9 @@ from gpulf import figures, io, metrics, simulate, tune  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data"
 FILTERS = ("hyperfan", "hyperfan-nb", "plane", "gaussian", "bm3d")
+#: The angular boundary every linear filter is tuned for and applied with (docs/boundary.md):
+#: the most accurate treatment, asked for by name (gpulf.filter's default is "zero").
+BOUNDARY = "slope"
 LINEAR = {"hyperfan": ("hyperfan", True), "hyperfan-nb": ("hyperfan", False), "plane": ("plane", True),
           "gaussian": ("gaussian", False)}
 LEVELS = (20.0, 14.0, 10.0)
@@ -173,11 +176,11 @@ def run_case(case: Case, level: float, args) -> tuple[list[dict], dict]:
         else:
             family, spatial = LINEAR[name]
             t0 = time.perf_counter()
-            res = tune.auto(noisy, family, spatial=spatial)
+            res = tune.auto(noisy, family, spatial=spatial, boundary=BOUNDARY)
             t_tune = time.perf_counter() - t0
             est_sigma = res.noise.rms_sigma if res.noise is not None else est_sigma
             t0 = time.perf_counter()
-            out = gpulf.filter(noisy, res.passband, method="frequency")
+            out = gpulf.filter(noisy, res.passband, method="frequency", boundary=BOUNDARY)
             t_filter = time.perf_counter() - t0
             sc = _scores(out, ref)
             images[name] = metrics.central_view(out)

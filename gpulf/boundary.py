@@ -23,8 +23,8 @@ to the content the passband is meant to keep:
 
 The circular alternative (the toolbox's ``LFFilt4DFFT``, :func:`gpulf.reference.filter_fft`
 without ``linear``) mixes each edge view with the opposite edge; it is not offered here.
-``bench/boundary.py`` measures the treatments against each other; the default,
-:data:`DEFAULT`, is its choice.
+``bench/boundary.py`` measures the treatments against each other: ``"slope"`` is the most
+accurate, ``"zero"`` (:data:`DEFAULT`) the cheapest by far for the FFT methods.
 
 Every treatment is a linear map ``E`` from the grid to the extended grid (each extended sample
 a combination of at most four samples of one view, with non-negative coefficients), applied
@@ -56,10 +56,12 @@ __all__ = [
 
 #: The treatments, see the module docstring.
 MODES = ("zero", "reflect", "slope")
-#: The default of :func:`gpulf.filter` (and of ``boundary=None`` anywhere), chosen by
-#: bench/boundary.py. The spatial functions of :mod:`gpulf.ops` default to ``"zero"``, the
-#: plain gather sum of their taps.
-DEFAULT = "slope"
+#: The default of :func:`gpulf.filter` (and of ``boundary=None`` anywhere): zero padding,
+#: the plain gather sum of the taps in every method. ``"slope"`` passes in-passband content
+#: intact and denoises best (bench/boundary.py), but its extended grid costs the FFT methods
+#: 8x to 12x the time and puts a 17x17x1024x1024x3 memmap out of reach of a 400 MB limit
+#: (docs/boundary.md): it is asked for, not assumed.
+DEFAULT = "zero"
 
 
 @dataclass(frozen=True)

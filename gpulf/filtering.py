@@ -394,8 +394,9 @@ def filter(
     backend, device : spatial method: the kernel backend and device (:func:`gpulf.backends.get`).
     boundary : {"slope", "reflect", "zero"}, optional
         What the linear methods read beyond the edge views (:mod:`gpulf.boundary`; default
-        :data:`gpulf.boundary.DEFAULT`, ``"slope"``: the views mirrored and displaced along
-        the passband's central slope; ``"zero"``: zero padding). The FFT methods filter the
+        :data:`gpulf.boundary.DEFAULT`, ``"zero"``: zero padding; ``"slope"``: the views
+        mirrored and displaced along the passband's central slope, which passes in-passband
+        content intact at 8x to 12x the FFT methods' time, docs/boundary.md). The FFT methods filter the
         extended light field (in RAM, or in temporary ``.npy`` files when the input is a
         memmap or an output is streamed) and crop; the spatial method folds each view's
         taps. Refused with ``method="circular"``, which wraps around.

@@ -116,9 +116,9 @@ def test_a_plane_inside_the_passband_passes_intact():
     lf = simulate.plane_lf((9, 9, 96, 96), 0, seed=3, contrast=0.2)
     hf = passband("hyperfan", slope1=-0.2, slope2=0.2, bw=0.05, hypercone_bw=0.03)
     for method in ("frequency", "hybrid"):
-        y = gpulf.filter(lf, hf, method=method)  # the default treatment
+        y = gpulf.filter(lf, hf, method=method, boundary="slope")
         assert psnr(y[4, 4], lf[4, 4]) >= 60 and psnr(y, lf) >= 60, method
-    assert psnr(gpulf.filter(lf, hf, method="frequency", boundary="zero"), lf) < 40
+    assert psnr(gpulf.filter(lf, hf, method="frequency"), lf) < 40  # the default, zero padding
 
 
 def test_a_plane_at_the_central_slope_keeps_its_edge_views():

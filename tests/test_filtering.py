@@ -181,8 +181,8 @@ def test_one_view_with_the_boundary_is_that_view_of_the_whole(small, method, tmp
 
 def test_the_plan_counts_the_extension(small):
     lf, _, _ = small
-    zero = gpulf.plan(lf, HYPERFAN, "full", "1GiB", support=SMALL_K, boundary="zero")
-    slope = gpulf.plan(lf, HYPERFAN, "full", "1GiB", support=SMALL_K)
+    zero = gpulf.plan(lf, HYPERFAN, "full", "1GiB", support=SMALL_K)  # the default
+    slope = gpulf.plan(lf, HYPERFAN, "full", "1GiB", support=SMALL_K, boundary="slope")
     # slope 0.5 at the centre of the fan: 2 views on each side, and ceil(0.5 (2 2 - 1)) = 2 pixels
     ext = 4 * 7 * 7 * 28 * 24 * 4  # float32, (C + 1) channels
     for m in ("frequency", "hybrid"):

@@ -170,9 +170,10 @@ def add_method_options(parser: argparse.ArgumentParser, *, batch: bool = False) 
                    help="frequency, hybrid (and auto): FFT engine (cupy, pyvkfft: on a GPU)")
     g.add_argument("--no-clamp", action="store_true", help="keep values outside [0, 1]")
     g.add_argument("--boundary", default=None, choices=("slope", "reflect", "zero"),
-                   help="what the filter reads beyond the edge views: slope (default) mirrors them along the "
-                        "passband's central slope, reflect mirrors them, zero pads (about 4x faster, blurs "
-                        "the edge views); not with --method circular, which wraps around")
+                   help="what the filter reads beyond the edge views: zero (default) pads; slope mirrors them "
+                        "along the passband's central slope and passes in-range content intact (8-12x slower "
+                        "for the FFT methods, more memory); reflect mirrors them; not with --method circular, "
+                        "which wraps around")
     parser.add_argument("--transpose", action="store_true",
                         help="swap the input's camera rows and columns (t and s), for sources that name the "
                              "column first (gpulf warns when the views look transposed)")
