@@ -333,7 +333,7 @@ def run(args) -> None:
     clock.log("slice fft done")
     dump(args, res)
     res["kernels"] = []
-    for name in args.backends.split(","):
+    for name in [b for b in args.backends.split(",") if b not in ("", "none")]:  # none: the FFT rows only
         try:
             res["kernels"].append(bench_backend(name, lf, sets, exact, res["baseline"], peak, args, clock))
         except Exception as exc:
@@ -423,7 +423,7 @@ def plot(path: str) -> None:
 
 def main() -> None:
     ap = parser(__doc__)
-    ap.add_argument("--backends", default="opencl,warp", help="comma-separated kernel backends (default opencl,warp)")
+    ap.add_argument("--backends", default="opencl,warp", help="comma-separated kernel backends (default opencl,warp; none: the cuFFT and slice-FFT rows only)")
     ap.add_argument("--views", type=int, default=17, help="views per side (default 17)")
     ap.add_argument("--size", type=int, default=1024, help="pixels per side of a view (default 1024)")
     ap.add_argument("--scene-size", type=int, default=128, help="rendered view size, tiled up to --size (default 128)")
