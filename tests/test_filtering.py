@@ -40,7 +40,7 @@ def small():
     lf = rng.random((3, 3, 24, 20, 3), dtype=np.float32)
     lf[1, 1, 3, 4, 0] = np.nan
     w = (rng.random((3, 3, 24, 20)) > 0.1).astype(np.float32)
-    # what the linear methods apply: the light field extended by the default angular boundary
+    # what the linear methods apply by default: the extension oracle at the default boundary (zero)
     ref, wref = filter_reference(lf, HYPERFAN, w, support=SMALL_K, return_weight=True)
     zero, wzero = filter_fft(lf, HYPERFAN(SMALL_K), w, linear=True, return_weight=True)
     circ, wcirc = filter_fft(lf, HYPERFAN(lf.shape[:4]), w, return_weight=True)
