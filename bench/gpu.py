@@ -315,17 +315,26 @@ def run(args) -> None:
     # the exact slice by 2D FFTs on the engine
     res["slice_fft"] = []
     for name, (pb, _, _) in sets.items():
-        fast = slice_fft.SliceFFT(lf, engine=eng)
+        # once per process: the engine's element-wise kernels compile on their first use
+        slice_fft.SliceFFT(lf[:3, :3, :64, :64], engine=eng).render(pb, (1, 1))
+        fast = slice_fft.SliceFFT(lf, engine=eng)  # uploads: the light field resident, as for cuFFT
         t0 = time.perf_counter()
-        img = fast.render(pb, c, clamp=False)
+        img = fast.render(pb, c, clamp=False)  # its kernel designed above, as the baseline's
         first = time.perf_counter() - t0
         further = []
         for v in [(c[0], c[1] + 1), (c[0] + 1, c[1]), (c[0] + 1, c[1] + 1), (c[0], c[1] - 1), (c[0] - 1, c[1])]:
             t0 = time.perf_counter()
             fast.render(pb, v)
             further.append(time.perf_counter() - t0)
+        fast.release()
+        fir.forget_designs()  # the same first view with the passband's support and kernel designed in it
+        fast = slice_fft.SliceFFT(lf, engine=eng)
+        t0 = time.perf_counter()
+        fast.render(pb, c, clamp=False)
+        first_design = time.perf_counter() - t0
         b = res["baseline"][name]["median_s"]
         res["slice_fft"].append({"set": name, "engine": eng, "first_s": first, "further_s": statistics.median(further),
+                                 "first_with_design_s": first_design,
                                  "first_over_cufft": first / b, "further_over_cufft": statistics.median(further) / b,
                                  "max_err_vs_float64": float(np.abs(img - exact[name]).max())})
         fast.release()
@@ -358,9 +367,9 @@ def summarise(res: dict) -> str:
         lines.append(f"FP32 peak: {p['sms']} SMs x {p['fp32_lanes_per_sm']} lanes x {p['clock_mhz']:.0f} MHz = "
                      f"{p['peak_fma_per_s'] / 1e12:.1f} T FMA/s ({p['device']})")
     lines.append("\nexact slice by 2D FFTs:\n")
-    lines.append(markdown(res["slice_fft"], ["set", "engine", "first_s", "further_s", "first_over_cufft",
+    lines.append(markdown(res["slice_fft"], ["set", "engine", "first_s", "first_with_design_s", "further_s", "first_over_cufft",
                                              "further_over_cufft", "max_err_vs_float64"],
-                          {"first_s": ".4f", "further_s": ".4f", "first_over_cufft": ".3f", "further_over_cufft": ".4f",
+                          {"first_s": ".4f", "first_with_design_s": ".4f", "further_s": ".4f", "first_over_cufft": ".3f", "further_over_cufft": ".4f",
                            "max_err_vs_float64": ".1e"}))
     f3 = {"median_s": ".5f", "mad_per_s": ".3g", "fraction_of_fp32_peak": ".3f", "speedup_vs_cufft": ".2f",
           "psnr_exact": ".1f", "max_err": ".1e", "fill": ".2f"}

@@ -26,6 +26,7 @@ Optional engines import lazily; asking for one that is not installed raises
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import Sequence
 from typing import Any
@@ -85,6 +86,26 @@ class Engine:
     def download(self, a: Any) -> np.ndarray:
         """Engine array -> host ndarray."""
         return np.asarray(a)
+
+    #: Whether :meth:`rfft2` / :meth:`irfft2` (the exact slice's transforms) are available.
+    transforms_2d = True
+
+    @property
+    def xp(self):
+        """The array module of this engine's arrays (numpy on the host)."""
+        return np
+
+    def active(self):
+        """A context in which array operations run on this engine's device."""
+        return contextlib.nullcontext()
+
+    def zeros(self, shape: Sequence[int], dtype) -> Any:
+        """A zero-filled engine array."""
+        return np.zeros(shape, dtype)
+
+    def empty(self, shape: Sequence[int], dtype) -> Any:
+        """An uninitialised engine array."""
+        return np.empty(shape, dtype)
 
     def memory(self) -> tuple[int, int] | None:
         """``(free, total)`` bytes of device memory, or None for host engines."""
@@ -235,6 +256,10 @@ class ScipyEngine(Engine):
             return super().rfftn(a, shape)
         return self._sfft.rfftn(a, axes=(0, 1, 2, 3), workers=self.workers)
 
+    def rfft2(self, a, shape):
+        # one multi-axis call: pocketfft spreads the batch over its threads
+        return self._sfft.rfft2(a, s=tuple(shape), workers=self.workers)
+
     def _rfft(self, a, n, axis):
         return self._sfft.rfft(a, n=n, axis=axis, workers=self.workers)
 
@@ -321,6 +346,21 @@ class CupyEngine(Engine):
         with self._dev:
             return self._cp.asnumpy(a)
 
+    @property
+    def xp(self):
+        return self._cp
+
+    def active(self):
+        return self._dev
+
+    def zeros(self, shape, dtype):
+        with self._dev:
+            return self._cp.zeros(shape, dtype)
+
+    def empty(self, shape, dtype):
+        with self._dev:
+            return self._cp.empty(shape, dtype)
+
     def memory(self):
         with self._dev:
             free, total = self._cp.cuda.runtime.memGetInfo()
@@ -346,8 +386,9 @@ class CupyEngine(Engine):
             return super().irfftn(X, shape, crop)
 
     def rfft2(self, a, shape):
+        # one batched 2D cuFFT plan over the leading axes
         with self._dev:
-            return super().rfft2(a, shape)
+            return self._fft_mod.rfft2(self.upload(a), s=tuple(shape))
 
     def irfft2(self, X, shape, crop):
         with self._dev:
@@ -381,6 +422,7 @@ class VkfftEngine(Engine):
 
     name = "pyvkfft"
     on_host = False
+    transforms_2d = False  # whole 4D blocks only (see filter)
 
     def __init__(self, platform: int | None = None, device: int | None = None):
         try:

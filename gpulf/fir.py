@@ -25,7 +25,8 @@ from ._atomic import atomic_path
 from .errors import FormatError, GpulfError, InputFileNotFoundError, ParameterError, ParameterTypeError
 from .reference import impulse_response
 
-__all__ = ["Taps", "design", "kernel_support", "design_kernel", "FORMAT_VERSION"]
+__all__ = ["Taps", "design", "kernel_support", "design_kernel", "design_key", "reused_kernel", "forget_designs",
+           "FORMAT_VERSION"]
 
 #: Version of the ``.npz`` tap file layout written by :meth:`Taps.save`.
 FORMAT_VERSION = 1
@@ -238,6 +239,18 @@ def _centred_support(h: np.ndarray, axis: int, tol: float) -> int:
     return 2 * rmax + 1
 
 
+def design_key(builder: Any) -> str | None:
+    """A key that names a passband by its parameters (a :class:`gpulf.design.Passband` or
+    anything with ``to_dict``), for caches of what its design costs; None for a plain callable,
+    whose output the key could not vouch for."""
+    to_dict = getattr(builder, "to_dict", None)
+    return repr(sorted(to_dict().items())) if callable(to_dict) else None
+
+
+#: kernel_support's results by (design_key, views, max_pad, tol): each costs a 4D design
+_SUPPORTS: dict = {}
+
+
 def kernel_support(
     builder: Callable[[tuple[int, int, int, int]], np.ndarray],
     views: Sequence[int],
@@ -263,6 +276,19 @@ def kernel_support(
     nt, ns = _checks.shape("views", views, 2)
     max_pad = _checks.number("max_pad", max_pad, lo=3, hi=_MAX_PAD, integer=True)
     tol = _checks.number("tol", tol, lo=0, hi=0.5)
+    key = design_key(builder)
+    key = None if key is None else (key, nt, ns, max_pad, tol)
+    if key not in _SUPPORTS:
+        support = _support(builder, nt, ns, max_pad, tol)
+        if key is None:
+            return support
+        if len(_SUPPORTS) >= 64:
+            _SUPPORTS.pop(next(iter(_SUPPORTS)))
+        _SUPPORTS[key] = support
+    return _SUPPORTS[key]
+
+
+def _support(builder, nt: int, ns: int, max_pad: int, tol: float) -> tuple[int, int, int, int]:
     kt, ks = 2 * nt - 1, 2 * ns - 1
     pad = [min(_FIRST_PAD, max_pad)] * 2
     while True:
@@ -295,6 +321,35 @@ def design_kernel(builder, support: Sequence[int], dtype=np.float32) -> tuple[np
     """
     K = _checks.shape("support", support, 4)
     return impulse_response(_build(builder, K), dtype=dtype), tuple(k // 2 for k in K)
+
+
+#: reused_kernel's float64 kernels by (design_key, support), the last few
+_KERNELS: dict = {}
+
+
+def reused_kernel(builder, support: Sequence[int]) -> tuple[np.ndarray, tuple[int, ...]]:
+    """:func:`design_kernel` in float64, kept for the last few passbands named by
+    :func:`design_key` (a plain callable is designed anew each time): the kernel of a view
+    renderer, which renders one passband many times. Treat the array as read-only."""
+    K = tuple(_checks.shape("support", support, 4))
+    name = design_key(builder)
+    if name is None:
+        return design_kernel(builder, K, dtype=np.float64)
+    key = (name, K)
+    if key not in _KERNELS:
+        if len(_KERNELS) >= 4:
+            _KERNELS.pop(next(iter(_KERNELS)))
+        kernel, origin = design_kernel(builder, K, dtype=np.float64)
+        kernel.setflags(write=False)  # shared by every caller
+        _KERNELS[key] = kernel, origin
+    return _KERNELS[key]
+
+
+def forget_designs() -> None:
+    """Drop the supports and kernels kept by :func:`kernel_support` and :func:`reused_kernel`
+    (memory, or to time a design)."""
+    _SUPPORTS.clear()
+    _KERNELS.clear()
 
 
 def _odd_support(support: Sequence[int], limit: Sequence[int] | None = None) -> list[int]:

@@ -27,6 +27,7 @@ from . import stream as _stream
 from .backends import base as _base
 from .fir import Taps
 from .fir import design as _design_taps
+from .fir import design_key as _design_key
 from .fir import kernel_support as _kernel_support
 from .progress import progress
 
@@ -310,7 +311,8 @@ class Renderer:
                 f"filter must be gpulf.fir.Taps or a callable shape -> H (a Passband), got {type(filt).__name__}")
         nt, ns = self.shape[:2]  # (a memmap input has no prepared copy)
         K = _kernel_support(filt, (nt, ns)) if support is None else tuple(_checks.shape("support", support, 4))
-        key = (_slice_fft._key(filt), K, keep)
+        name = _design_key(filt)  # a plain callable keys by itself (held, so its id is not reused)
+        key = (filt if name is None else name, K, keep)
         if key not in self._taps:
             taps = _design_taps(filt, support=K)
             if isinstance(keep, float):

@@ -25,27 +25,17 @@ from __future__ import annotations
 
 import math
 import time
-from collections import OrderedDict
 from typing import Any
 
 import numpy as np
 
 from . import _checks, reference
 from .backends.base import _unpack
-from .errors import ParameterTypeError
+from .errors import ParameterError, ParameterTypeError
 from .fftengine import Engine, get_engine
-from .fir import Taps, design_kernel, kernel_support
+from .fir import Taps, design_key, kernel_support, reused_kernel
 
 __all__ = ["SliceFFT", "render_slice_fft", "slice_fft_flops", "fft_rate", "filter_kernel"]
-
-#: Kernel-slice spectra kept per SliceFFT (the views of a few output rows).
-_KERNEL_CACHE = 4096
-
-
-def _key(passband: Any) -> Any:
-    to_dict = getattr(passband, "to_dict", None)
-    return repr(sorted(to_dict().items())) if callable(to_dict) else id(passband)
-
 
 def filter_kernel(filt: Any, grid: tuple[int, int], support=None) -> tuple[Any, np.ndarray, tuple[int, ...]]:
     """``(cache key, kernel, origin)`` of a passband (its kernel at ``support``, default
@@ -57,8 +47,9 @@ def filter_kernel(filt: Any, grid: tuple[int, int], support=None) -> tuple[Any, 
         raise ParameterTypeError(
             f"filter must be gpulf.fir.Taps or a callable shape -> H (a Passband), got {type(filt).__name__}")
     K = kernel_support(filt, grid) if support is None else _checks.shape("support", support, 4)
-    kernel, origin = _kernel(filt, K)
-    return (_key(filt), tuple(K)), kernel, origin
+    kernel, origin = reused_kernel(filt, K)
+    name = design_key(filt)  # a plain callable keys by itself (held, so its id is not reused)
+    return (filt if name is None else name, tuple(K)), kernel, origin
 
 
 class SliceFFT:
@@ -70,9 +61,17 @@ class SliceFFT:
         Non-finite samples get weight 0 (:func:`gpulf.reference.prepare`).
     weight : array_like (Nt, Ns, Nv, Nu), optional
     engine : {"scipy", "numpy", "cupy"} or Engine, optional
-        Where the transforms run (default scipy, every core).
+        Where the transforms run (default scipy, every core). A GPU engine holds the light
+        field from the construction on (one upload), the spectra from the first render.
     precision : {"single", "double"}
         Transforms in complex64 or complex128.
+
+    Notes
+    -----
+    Memory on the engine: the light field (a GPU engine only), the spectra of every view,
+    ``Nt Ns C' Lv (Lu // 2 + 1)`` complex, and the kernel slices' spectra as views need
+    them, up to ``Kt Ks Lv (Lu // 2 + 1)`` complex (``C'`` the channels, plus one with a
+    weight map; ``L`` the padded view size).
 
     Examples
     --------
@@ -89,8 +88,15 @@ class SliceFFT:
             _prepared = reference.prepare(lf, weight, dtype=self.dtype)
         self._x, self._w, self._was_4d = _prepared
         self.engine = get_engine(engine)
-        self._spectra: dict[tuple[int, int], Any] = {}
-        self._kspec: OrderedDict = OrderedDict()
+        if not self.engine.transforms_2d:
+            raise ParameterError(f"engine {self.engine.name!r} has no 2D transforms for the exact slice; "
+                                 "use 'scipy', 'numpy' or 'cupy'")
+        # a GPU engine reads the light field from its own memory (uploaded once)
+        self._xe = self.engine.upload(self._x)
+        self._we = None if self._w is None else self.engine.upload(self._w)
+        self._spectra: dict[tuple[int, int], list] = {}
+        self._kspec: dict[Any, _KernelSpectra] = {}
+        self._ones: dict[tuple[int, int], Any] = {}
 
     @property
     def shape(self) -> tuple[int, int, int, int, int]:
@@ -104,30 +110,41 @@ class SliceFFT:
             crops.append(slice(o, o + n))
         return tuple(sizes), tuple(crops)
 
-    def _view_spectra(self, L) -> Any:
+    def _view_spectra(self, L) -> list:
         """Spectra of every view (channels, then the weight if a map is given), resident:
-        shape (Nt, Ns, C', Lv, Lu // 2 + 1)."""
+        one engine array (Ns, C', Lv, Lu // 2 + 1) per camera row t."""
         if L not in self._spectra:
             self._spectra.clear()  # one padded size at a time: the memory is the light field's
-            x, w = self._x, self._w
-            planes = np.moveaxis(x, -1, 2)  # (Nt, Ns, C, Nv, Nu), a view
-            nt, ns = x.shape[:2]
+            eng, x, w = self.engine, self._xe, self._we
+            nt, ns, nv, nu, nc = self._x.shape
+            planes = nc + (w is not None)
+            # one zero-padded real buffer, refilled per camera row: the transforms then pad
+            # nothing (no padded copies) and the channel axis moves in the same copy
+            buf = eng.zeros((ns, planes, L[0], L[1]), self.dtype)
             rows = []
             for t in range(nt):
-                a = planes[t] if w is None else np.concatenate([planes[t] * w[t][:, None], w[t][:, None]], axis=1)
-                rows.append(self.engine.rfft2(np.ascontiguousarray(a, dtype=self.dtype), L))
-            self._spectra[L] = _stack(self.engine, rows)
+                view = eng.xp.moveaxis(x[t], -1, 1)  # (Ns, C, Nv, Nu)
+                if w is None:
+                    buf[:, :, :nv, :nu] = view
+                else:
+                    buf[:, :nc, :nv, :nu] = view * w[t][:, None]
+                    buf[:, nc, :nv, :nu] = w[t]
+                rows.append(eng.rfft2(buf, L))
+            self._spectra[L] = rows
         return self._spectra[L]
 
-    def _kernel_spectrum(self, key, kernel, a: int, b: int, L) -> Any:
-        k = (key, a, b, L)
+    def _kernel_spectra(self, key, kernel, L) -> _KernelSpectra:
+        k = (key, L)
         if k not in self._kspec:
-            self._kspec[k] = self.engine.rfft2(np.ascontiguousarray(kernel[a, b], dtype=self.dtype), L)
-            if len(self._kspec) > _KERNEL_CACHE:
-                self._kspec.popitem(last=False)
-        else:
-            self._kspec.move_to_end(k)
+            self._kspec.clear()  # one filter at a time: a full set is as large as the view spectra
+            self._kspec[k] = _KernelSpectra(self.engine, kernel, L, self.dtype)
         return self._kspec[k]
+
+    def _ones_spectrum(self, L) -> Any:
+        if L not in self._ones:
+            nv, nu = self._x.shape[2:4]
+            self._ones = {L: self.engine.rfft2(_padded_ones(self.engine, (nv, nu), L, self.dtype), L)}
+        return self._ones[L]
 
     def render(self, filter: Any, view: tuple[int, int] | None = None, *, support=None, clamp: bool = True,
                min_weight: float = _checks.MIN_WEIGHT, return_weight: bool = False):
@@ -158,69 +175,104 @@ class SliceFFT:
         t0, s0 = _checks.view_index("view", ((nt - 1) // 2, (ns - 1) // 2) if view is None else view, (nt, ns))
         key, kernel, origin = filter_kernel(filter, (nt, ns), support)
         K = kernel.shape
-        L, crop = self._sizes(K, origin)
-        X = self._view_spectra(L)
-        eng = self.engine
-        acc = ksum = None
-        for t in range(nt):
-            a = t0 - t + origin[0]
-            if not 0 <= a < K[0]:
-                continue
-            for s in range(ns):
-                b = s0 - s + origin[1]
-                if not 0 <= b < K[1]:
-                    continue
-                kf = self._kernel_spectrum(key, kernel, a, b, L)
-                term = X[t, s] * kf
-                acc = term if acc is None else _add(acc, term)
-                if self._w is None:
-                    ksum = kf.copy() if ksum is None else _add(ksum, kf)
-        if acc is None:  # no kernel slice reaches this view: every pixel is invalid
+        # the source views whose kernel slice exists: t in [tl, th], slice a = t0 - t + ot
+        tl, th = max(0, t0 + origin[0] - K[0] + 1), min(nt - 1, t0 + origin[0])
+        sl, sh = max(0, s0 + origin[1] - K[1] + 1), min(ns - 1, s0 + origin[1])
+        if tl > th or sl > sh:  # no kernel slice reaches this view: every pixel is invalid
             return _finish(np.zeros((nv, nu, nc), self.dtype), np.zeros((nv, nu), self.dtype), self._was_4d,
                            return_weight)
-        y = eng.download(eng.irfft2(acc, L, crop))  # (C', Nv, Nu)
-        if self._w is None:
-            ones = eng.rfft2(np.ones((nv, nu), dtype=self.dtype), L)
-            wacc = eng.download(eng.irfft2(ones * ksum, L, crop))
-        else:
-            y, wacc = y[:nc], y[nc]
+        with self.engine.active():
+            y, wacc = self._sums(key, kernel, origin, (t0, s0), (tl, th), (sl, sh))
         out, wout = reference.normalise(np.moveaxis(y, 0, -1), wacc, clamp, min_weight)
         return _finish(out.astype(self.dtype, copy=False), wout.astype(self.dtype, copy=False), self._was_4d,
                        return_weight)
+
+    def _sums(self, key, kernel, origin, view, t_range, s_range) -> tuple[np.ndarray, np.ndarray]:
+        """The view's channel sums (C, Nv, Nu) and weight sum (Nv, Nu), on the host."""
+        (t0, s0), (tl, th), (sl, sh) = view, t_range, s_range
+        nc = self._x.shape[4]
+        L, crop = self._sizes(kernel.shape, origin)
+        X = self._view_spectra(L)
+        kf = self._kernel_spectra(key, kernel, L)
+        b_hi = s0 + origin[1] - sl  # slices b_hi down to b_lo for s = sl .. sh
+        b_lo = s0 + origin[1] - sh
+        kf.ensure(range(t0 + origin[0] - th, t0 + origin[0] - tl + 1), range(b_lo, b_hi + 1))
+        eng = self.engine
+        acc = ksum = None
+        for t in range(tl, th + 1):
+            krow = kf.row(t0 - t + origin[0], b_lo, b_hi + 1)[::-1]  # (sh - sl + 1, Lv, Lh), s ascending
+            term = (X[t][sl:sh + 1] * krow[:, None]).sum(axis=0)
+            acc = term if acc is None else _add(acc, term)
+            if self._w is None:
+                row = krow.sum(axis=0)
+                ksum = row if ksum is None else _add(ksum, row)
+        y = eng.download(eng.irfft2(acc, L, crop))  # (C', Nv, Nu)
+        if self._w is None:
+            wacc = eng.download(eng.irfft2(self._ones_spectrum(L) * ksum, L, crop))
+        else:
+            y, wacc = y[:nc], y[nc]
+        return y, wacc
 
     def release(self) -> None:
         """Drop the resident spectra (and the engine's caches)."""
         self._spectra.clear()
         self._kspec.clear()
+        self._ones.clear()
         self.engine.release()
+
+
+class _KernelSpectra:
+    """The 2D spectra of one kernel's view slices ``k[a, b]`` at the padded size ``L``,
+    computed as views need them (in batches) and kept: a further view needs only the
+    slices of its new offsets.
+
+    Storage: one engine array (Kt, Ks, Lv, Lu // 2 + 1), left unwritten where no view
+    needed a slice (a host array's untouched pages take no memory).
+    """
+
+    #: kernel slices per batched transform (bounds the transform's temporaries)
+    BATCH = 64
+
+    def __init__(self, engine: Engine, kernel: np.ndarray, L, dtype):
+        self.engine, self.kernel, self.L, self.dtype = engine, kernel, tuple(L), dtype
+        kt, ks = kernel.shape[:2]
+        cdtype = np.complex64 if dtype == np.float32 else np.complex128
+        self.spectra = engine.empty((kt, ks, L[0], L[1] // 2 + 1), cdtype)
+        self.have = np.zeros((kt, ks), bool)
+
+    def ensure(self, a_range: range, b_range: range) -> None:
+        """Compute the missing spectra of the slices ``a`` in a_range, ``b`` in b_range."""
+        sub = self.have[a_range.start:a_range.stop, b_range.start:b_range.stop]
+        a_idx, b_idx = np.nonzero(~sub)
+        a_idx, b_idx = a_idx + a_range.start, b_idx + b_range.start
+        kv, ku = self.kernel.shape[2:]
+        eng = self.engine
+        for i in range(0, len(a_idx), self.BATCH):
+            a, b = a_idx[i:i + self.BATCH], b_idx[i:i + self.BATCH]
+            # padded in u only: the transform along v pads (or cuts) the kernel's rows itself.
+            # Columns past L are cut, not wrapped: they reach no pixel of the crop.
+            cols = min(ku, self.L[1])
+            buf = np.zeros((len(a), kv, self.L[1]), self.dtype)
+            buf[:, :, :cols] = self.kernel[a, b][..., :cols]
+            spec = eng.rfft2(buf, self.L)
+            self.spectra[eng.xp.asarray(a), eng.xp.asarray(b)] = spec
+            self.have[a, b] = True
+
+    def row(self, a: int, b0: int, b1: int) -> Any:
+        """Spectra of slices ``(a, b0 .. b1 - 1)``: (b1 - b0, Lv, Lu // 2 + 1), a view."""
+        return self.spectra[a, b0:b1]
+
+
+def _padded_ones(engine: Engine, n, L, dtype) -> Any:
+    a = engine.zeros(tuple(L), dtype)
+    a[:n[0], :n[1]] = 1
+    return a
 
 
 def _finish(out: np.ndarray, wout: np.ndarray, was_4d: bool, return_weight: bool):
     if was_4d:
         out = out[..., 0]
     return (out, wout) if return_weight else out
-
-
-_KERNELS: OrderedDict = OrderedDict()
-
-
-def _kernel(passband, K) -> tuple[np.ndarray, tuple[int, ...]]:
-    """The filter's float64 kernel at support K (:func:`gpulf.fir.design_kernel`), cached:
-    its design costs a 4D transform of the support."""
-    key = (_key(passband), tuple(K))
-    if key not in _KERNELS:
-        _KERNELS[key] = design_kernel(passband, K, dtype=np.float64)
-        if len(_KERNELS) > 4:
-            _KERNELS.popitem(last=False)
-    return _KERNELS[key]
-
-
-def _stack(engine: Engine, rows: list) -> Any:
-    if engine.on_host:
-        return np.stack(rows)
-    import cupy
-
-    return cupy.stack(rows)
 
 
 def _add(acc, term):

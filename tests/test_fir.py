@@ -263,3 +263,30 @@ def test_spatial_band_taps_are_the_banded_impulse_response():
     # sum of the kernel is the band's 2D impulse response (DFT at the kernel's v, u size)
     band = np.fft.fftshift(np.fft.ifft2(design.spatial_band(K[2:], 0.12, precision="double")).real)
     np.testing.assert_allclose(kernel.sum(axis=(0, 1)), band, atol=1e-6)
+
+
+def test_designs_are_kept_for_named_passbands_only():
+    pb = design.passband("hyperfan", slope1=0, slope2=1, bw=0.1)
+    fir.forget_designs()
+    calls = []
+
+    def plain(shape):  # a plain callable: nothing vouches it builds the same H twice
+        calls.append(shape)
+        return pb(shape)
+
+    assert fir.kernel_support(plain, (3, 3)) == fir.kernel_support(pb, (3, 3))
+    n = len(calls)
+    fir.kernel_support(plain, (3, 3))
+    assert len(calls) == 2 * n  # designed again
+    assert fir.design_key(plain) is None
+    K = fir.kernel_support(pb, (3, 3))
+    assert fir._SUPPORTS  # kept under the passband's parameters
+    same = design.passband("hyperfan", slope1=0, slope2=1, bw=0.1)
+    assert fir.design_key(same) == fir.design_key(pb) != fir.design_key(design.passband("hyperfan", slope1=0, slope2=1, bw=0.2))
+    kernel, origin = fir.reused_kernel(same, K)
+    assert fir.reused_kernel(pb, K)[0] is kernel and not kernel.flags.writeable
+    want, o = fir.design_kernel(pb, K, dtype=np.float64)
+    np.testing.assert_array_equal(kernel, want)
+    assert origin == o
+    fir.forget_designs()
+    assert not fir._SUPPORTS and not fir._KERNELS

@@ -73,6 +73,42 @@ def test_spectra_stay_resident_between_views():
     assert not fast._spectra
 
 
+def test_kernel_slice_spectra_are_computed_once_as_views_need_them():
+    lf = noisy((5, 5, 12, 12, 1), 9, nan=0)
+    fast = slice_fft.SliceFFT(lf)
+    fast.render(HF, (0, 0))
+    kspec = next(iter(fast._kspec.values()))
+    first = kspec.have.sum()
+    assert 0 < first < kspec.have.size  # only the slices the corner view reads
+    have = kspec.have.copy()
+    kept = kspec.spectra[have].copy()
+    fast.render(HF, (4, 4))  # the opposite corner: new slices, the old ones kept as they were
+    assert kspec.have.sum() > first and (kspec.have >= have).all()
+    np.testing.assert_array_equal(kspec.spectra[have], kept)
+    # each slice's spectrum is its zero-padded 2D transform
+    kernel, L = kspec.kernel, kspec.L
+    a, b = np.argwhere(kspec.have)[0]
+    np.testing.assert_allclose(kspec.spectra[a, b], np.fft.rfft2(kernel[a, b], L), atol=1e-6)
+
+
+def test_a_support_wider_than_the_view_cuts_nothing_that_reaches_it():
+    lf = noisy((3, 3, 6, 5, 1), 10, nan=0)
+    taps = fir.Taps([[1, 0, 0, 0], [0, 1, 7, -6], [0, 0, -9, 8], [-1, -1, 2, 2]], [0.5, 0.2, 0.2, 0.1])
+    ref = gpulf.render_slice(lf, taps, (1, 1), backend="numpy", clamp=False)
+    np.testing.assert_allclose(gpulf.render_slice(lf, taps, (1, 1), method="fft", clamp=False), ref,
+                               atol=1e-6, rtol=0)
+
+
+def test_an_engine_without_2d_transforms_is_refused():
+    from gpulf.fftengine import NumpyEngine
+
+    class Whole4D(NumpyEngine):
+        transforms_2d = False
+
+    with pytest.raises(ParameterError, match="no 2D transforms"):
+        slice_fft.SliceFFT(np.zeros((2, 2, 4, 4), np.float32), engine=Whole4D())
+
+
 def test_auto_picks_the_faster_estimate_and_says_why():
     lf = noisy((5, 5, 24, 24, 3), 7, nan=0)
     out, info = gpulf.render_slice(lf, HF, (2, 2), return_info=True)
@@ -129,3 +165,23 @@ def test_fft_filters_by_the_whole_kernel():
     out, info = gpulf.render_slice(lf, HF, (1, 1), keep=0.1, return_info=True)
     if info["method"] == "fft":
         np.testing.assert_allclose(out, gpulf.filter(lf, HF, "frequency", boundary="zero")[1, 1], atol=1e-5)
+
+
+def test_gpu_engine_equals_the_frequency_method():
+    from gpulf.errors import BackendError, MissingDependencyError
+    from gpulf.fftengine import get_engine
+
+    try:
+        eng = get_engine("cupy")
+    except (MissingDependencyError, BackendError) as exc:  # only a missing package or device skips
+        pytest.skip(f"cupy engine not usable here (needs cupy and a CUDA device): {exc}")
+    for shape, weighted, view in [((5, 7, 33, 41, 3), False, (2, 3)), ((4, 3, 20, 21, 2), True, (3, 0))]:
+        lf = noisy(shape, 11)
+        w = np.random.default_rng(12).uniform(0.5, 1, shape[:4]).astype(np.float32) if weighted else None
+        ref, wref = gpulf.filter(lf, HF, "frequency", weight=w, return_weight=True, clamp=False, boundary="zero")
+        fast = slice_fft.SliceFFT(lf, w, engine=eng)
+        for v in (view, (0, 0)):  # a second view reuses the resident spectra
+            out, wout = fast.render(HF, v, clamp=False, return_weight=True)
+            np.testing.assert_allclose(out, ref[v], atol=1e-5, rtol=0)
+            np.testing.assert_allclose(wout, wref[v], atol=1e-5, rtol=0)
+        fast.release()
