@@ -317,7 +317,8 @@ def run(args) -> None:
     for name, (pb, _, _) in sets.items():
         # once per process: the engine's element-wise kernels compile on their first use
         slice_fft.SliceFFT(lf[:3, :3, :64, :64], engine=eng).render(pb, (1, 1))
-        fast = slice_fft.SliceFFT(lf, engine=eng)  # uploads: the light field resident, as for cuFFT
+        fast = slice_fft.SliceFFT(lf, engine=eng)
+        fast.upload()  # the light field resident, as for cuFFT
         t0 = time.perf_counter()
         img = fast.render(pb, c, clamp=False)  # its kernel designed above, as the baseline's
         first = time.perf_counter() - t0
@@ -329,6 +330,7 @@ def run(args) -> None:
         fast.release()
         fir.forget_designs()  # the same first view with the passband's support and kernel designed in it
         fast = slice_fft.SliceFFT(lf, engine=eng)
+        fast.upload()
         t0 = time.perf_counter()
         fast.render(pb, c, clamp=False)
         first_design = time.perf_counter() - t0

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -62,7 +63,7 @@ class SliceFFT:
     weight : array_like (Nt, Ns, Nv, Nu), optional
     engine : {"scipy", "numpy", "cupy"} or Engine, optional
         Where the transforms run (default scipy, every core). A GPU engine holds the light
-        field from the construction on (one upload), the spectra from the first render.
+        field and the spectra from the first render on (one upload) until :meth:`release`.
     precision : {"single", "double"}
         Transforms in complex64 or complex128.
 
@@ -91,9 +92,7 @@ class SliceFFT:
         if not self.engine.transforms_2d:
             raise ParameterError(f"engine {self.engine.name!r} has no 2D transforms for the exact slice; "
                                  "use 'scipy', 'numpy' or 'cupy'")
-        # a GPU engine reads the light field from its own memory (uploaded once)
-        self._xe = self.engine.upload(self._x)
-        self._we = None if self._w is None else self.engine.upload(self._w)
+        self._resident: tuple | None = None  # the light field and weight on the engine
         self._spectra: dict[tuple[int, int], list] = {}
         self._kspec: dict[Any, _KernelSpectra] = {}
         self._ones: dict[tuple[int, int], Any] = {}
@@ -101,6 +100,14 @@ class SliceFFT:
     @property
     def shape(self) -> tuple[int, int, int, int, int]:
         return tuple(self._x.shape)
+
+    def upload(self) -> tuple:
+        """Copy the light field (and weight) to the engine now, once: the first render does
+        it otherwise. Returns the engine's arrays (the host arrays for a host engine)."""
+        if self._resident is None:
+            eng = self.engine
+            self._resident = (eng.upload(self._x), None if self._w is None else eng.upload(self._w))
+        return self._resident
 
     def _sizes(self, K, origin) -> tuple[tuple[int, int], tuple[slice, slice]]:
         nv, nu = self._x.shape[2:4]
@@ -115,7 +122,8 @@ class SliceFFT:
         one engine array (Ns, C', Lv, Lu // 2 + 1) per camera row t."""
         if L not in self._spectra:
             self._spectra.clear()  # one padded size at a time: the memory is the light field's
-            eng, x, w = self.engine, self._xe, self._we
+            eng = self.engine
+            x, w = self.upload()
             nt, ns, nv, nu, nc = self._x.shape
             planes = nc + (w is not None)
             # one zero-padded real buffer, refilled per camera row: the transforms then pad
@@ -197,15 +205,27 @@ class SliceFFT:
         b_hi = s0 + origin[1] - sl  # slices b_hi down to b_lo for s = sl .. sh
         b_lo = s0 + origin[1] - sh
         kf.ensure(range(t0 + origin[0] - th, t0 + origin[0] - tl + 1), range(b_lo, b_hi + 1))
-        eng = self.engine
-        acc = ksum = None
-        for t in range(tl, th + 1):
-            krow = kf.row(t0 - t + origin[0], b_lo, b_hi + 1)[::-1]  # (sh - sl + 1, Lv, Lh), s ascending
-            term = (X[t][sl:sh + 1] * krow[:, None]).sum(axis=0)
-            acc = term if acc is None else _add(acc, term)
-            if self._w is None:
-                row = krow.sum(axis=0)
-                ksum = row if ksum is None else _add(ksum, row)
+        eng, xp = self.engine, self.engine.xp
+        rows = [(X[t][sl:sh + 1], kf.row(t0 - t + origin[0], b_lo, b_hi + 1)[::-1])  # s ascending
+                for t in range(tl, th + 1)]
+        planes, lv, lh = X[tl].shape[1:]
+        acc = eng.zeros((planes, lv, lh), X[tl].dtype)
+        ksum = eng.zeros((lv, lh), X[tl].dtype) if self._w is None else None
+
+        def accumulate(v: slice) -> None:
+            # acc[:, v] += sum over the source views of X * K, one camera row at a time
+            for xs, krow in rows:
+                acc[:, v] += (xs[:, :, v] * krow[:, None, v]).sum(axis=0)
+                if ksum is not None:
+                    ksum[v] += krow[:, v].sum(axis=0)
+
+        bands = _bands(lv, rows[0][0].shape[0] * planes * lh * X[tl].itemsize, eng)
+        if len(bands) == 1 or eng.workers == 1:
+            for band in bands:
+                accumulate(band)
+        else:
+            with ThreadPoolExecutor(min(len(bands), eng.workers)) as pool:
+                list(pool.map(accumulate, bands))
         y = eng.download(eng.irfft2(acc, L, crop))  # (C', Nv, Nu)
         if self._w is None:
             wacc = eng.download(eng.irfft2(self._ones_spectrum(L) * ksum, L, crop))
@@ -214,7 +234,8 @@ class SliceFFT:
         return y, wacc
 
     def release(self) -> None:
-        """Drop the resident spectra (and the engine's caches)."""
+        """Drop the resident light field and spectra (and the engine's caches)."""
+        self._resident = None
         self._spectra.clear()
         self._kspec.clear()
         self._ones.clear()
@@ -263,6 +284,20 @@ class _KernelSpectra:
         return self.spectra[a, b0:b1]
 
 
+#: bytes of one band's product temporary on a host engine (within a core's cache)
+_BAND_BYTES = 1 << 20
+
+
+def _bands(lv: int, row_bytes: int, engine: Engine) -> list[slice]:
+    """Bands of spectrum rows for the multiply-accumulate: on a host engine small enough
+    that a band's product stays in cache (NumPy writes it whole before summing), shared
+    among the engine's threads; on a device one band (each operation is one launch)."""
+    if not engine.on_host:
+        return [slice(0, lv)]
+    step = max(1, min(lv, _BAND_BYTES // max(row_bytes, 1)))
+    return [slice(v, min(v + step, lv)) for v in range(0, lv, step)]
+
+
 def _padded_ones(engine: Engine, n, L, dtype) -> Any:
     a = engine.zeros(tuple(L), dtype)
     a[:n[0], :n[1]] = 1
@@ -273,11 +308,6 @@ def _finish(out: np.ndarray, wout: np.ndarray, was_4d: bool, return_weight: bool
     if was_4d:
         out = out[..., 0]
     return (out, wout) if return_weight else out
-
-
-def _add(acc, term):
-    acc += term
-    return acc
 
 
 def render_slice_fft(lf: Any, filter: Any, view: tuple[int, int] | None = None, weight: Any = None, *,

@@ -69,8 +69,10 @@ def test_spectra_stay_resident_between_views():
     spectra = next(iter(fast._spectra.values()))
     fast.render(HF, (0, 2))
     assert next(iter(fast._spectra.values())) is spectra
+    x, w = fast.upload()
+    assert x is fast.upload()[0] and w is None  # a host engine reads the prepared light field itself
     fast.release()
-    assert not fast._spectra
+    assert not fast._spectra and fast._resident is None
 
 
 def test_kernel_slice_spectra_are_computed_once_as_views_need_them():
