@@ -8,11 +8,16 @@ of support ``K``, normalised) is a sum over the source views of 2D convolutions,
 
 over the source views whose kernel slice exists (``0 <= t0 - t + ot < Kt``), each 2D
 transform zero-padded in (v, u) so that nothing wraps into the cropped view (the (v, u)
-sizes of :func:`gpulf.reference.linear_size`). :class:`SliceFFT` keeps the spectra of every
-view resident on its FFT engine (host for scipy/numpy, the GPU for cupy), so a further view
-costs its kernel slices' spectra (cached), one multiply-accumulate over the views and one
-inverse transform per channel. Without a weight map the filtered weight needs no view
-spectra: it is the inverse of ``FFT2(image indicator) * sum of the kernel slices' spectra``.
+sizes of :func:`gpulf.reference.linear_size`). :class:`SliceFFT` keeps the light field and
+the spectra of every view resident on its FFT engine (host for scipy/numpy, the GPU for
+cupy), one array per camera row, and the kernel slices' spectra as views need them
+(transformed in batches, only the rows that hold taps), so a further view costs the spectra
+of its new kernel slices, one multiply-accumulate per camera row (batched over the row's
+views; on the host in cache-sized bands shared among the cores) and one inverse transform
+per channel. Without a weight map the filtered weight needs no view spectra: it is the
+inverse of ``FFT2(image indicator) * sum of the kernel slices' spectra``. The passband's
+support and kernel are designed once per named passband (:func:`gpulf.fir.kernel_support`,
+:func:`gpulf.fir.reused_kernel`).
 
 Cost (``V`` = in-grid source views, ``C'`` = channels plus the weight if a map is given,
 ``F = Lv Lu`` the padded view size): the first view ``V C'`` forward 2D transforms and ``V``

@@ -45,9 +45,10 @@ passband is symmetric (``design`` enforces it). The DC term is exact by hand
 - hyperfan = hypercone(``hypercone_bw``) x dual-fan(``slope1, slope2, bw``).
 
 The search is a coarse grid (slopes around :func:`estimate_slopes`' range, bandwidths a factor
-2 apart) followed by compass (pattern) searches over all parameters from the best grid points,
-in float32; the winner is scored again in float64 for ``predicted_mse``. The noise level and
-slope range come from :mod:`gpulf.noise` and :func:`estimate_slopes` on at most
+2 apart) followed by compass searches over all parameters from the best grid points, in
+float32; for a boundary other than ``circular`` a pattern search (:func:`_pattern`) on the
+applied filter's SURE refines the best of them, whose SURE over the whole light field is
+``predicted_mse`` (float64). The noise level and slope range come from :mod:`gpulf.noise` and :func:`estimate_slopes` on at most
 ``estimate_samples`` samples per channel (a central crop of the views). The tuned passbands
 use design's default Gaussian rolloff.
 """
@@ -1145,14 +1146,72 @@ def _applied_total(x: np.ndarray, pb: design.Passband, bnd: Any, var: np.ndarray
 def _refine(score: Callable[[list[np.ndarray]], np.ndarray], space: _Space, starts: list[np.ndarray],
             budget: int) -> np.ndarray:
     """On the applied filter's objective: score the reduced spectrum's results of every start
-    (distinct basins: the circular objective may rank them otherwise), then a compass search
-    at half the steps from the best, within ``budget`` evaluations in all."""
+    (distinct basins: the circular objective may rank them otherwise), then a pattern search
+    (:func:`_pattern`) from the best, within ``budget`` evaluations in all."""
     vals = score(starts)
     j = int(np.argmin(vals))
     if not math.isfinite(vals[j]) or budget <= len(starts):
         return starts[j]
-    q, _ = _compass(score, replace(space, steps=space.steps / 2), starts[j], float(vals[j]), budget - len(starts))
+    q, _ = _pattern(score, space, starts[j], float(vals[j]), budget - len(starts))
     return q
+
+
+def _pattern(score: Callable[[list[np.ndarray]], np.ndarray], space: _Space, q0: np.ndarray, f0: float,
+             max_evals: int) -> tuple[np.ndarray, float]:
+    """Hooke-Jeeves pattern search, one candidate per evaluation (each applied evaluation is a
+    whole filter): exploratory moves take each coordinate's first improving step (and a fan's
+    two slopes together), then the pattern move repeats the whole improvement, doubling while
+    it keeps improving; steps halve when nothing improves.
+
+    The reduced spectrum's optimum can lie several grid steps from the applied one (its
+    circular objective samples ``H`` at the light field's own angular size, the applied
+    filter at ``2N - 1``): on a 10x10 Lytro capture the applied optimum's bandwidths were 2x
+    to 4x narrower. A compass search pays ``2 d + 2`` evaluations per step on such a path;
+    this pays about one per improving step."""
+    q, f = q0.copy(), f0
+    steps = space.steps.copy()
+    evals = 0
+    fan = [space.names.index(n) for n in ("slope1", "slope2") if n in space.names]
+
+    def trial(c: np.ndarray) -> float:
+        nonlocal evals
+        evals += 1
+        return float(score([c])[0])
+
+    def explore(base: np.ndarray, fb: float) -> tuple[np.ndarray, float]:
+        moves = [np.eye(q.size)[i] * steps[i] for i in range(q.size) if steps[i] > space.tol[i]]
+        if len(fan) == 2 and min(steps[fan]) > space.tol[fan[0]]:
+            both = np.zeros(q.size)
+            both[fan] = min(steps[fan])
+            moves.append(both)
+        for d in moves:
+            for sgn in (1.0, -1.0):
+                if evals >= max_evals:
+                    return base, fb
+                c = np.clip(base + sgn * d, space.lower, space.upper)
+                if np.array_equal(c, base) or not space.valid(c):
+                    continue
+                fc = trial(c)
+                if fc < fb:
+                    base, fb = c, fc
+                    break
+        return base, fb
+
+    while evals < max_evals and np.any(steps > space.tol):
+        qn, fn = explore(q, f)
+        if fn >= f:
+            steps /= 2.0
+            continue
+        while evals < max_evals:  # pattern moves along the improvement, doubled while they pay
+            jump = np.clip(qn + (qn - q), space.lower, space.upper)
+            q, f = qn, fn
+            if np.array_equal(jump, qn) or not space.valid(jump):
+                break
+            fj = trial(jump)
+            if fj >= fn:
+                break
+            qn, fn = jump, fj
+    return q, f
 
 
 def _check_common(family, bw_range, slope_limit, search, hypercone_method, max_evaluations, starts, boundary,

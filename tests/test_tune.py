@@ -371,3 +371,42 @@ def test_spatial_band_is_tuned_and_helps_a_smooth_scene():
     assert "spatial_bw" in with_band.params and with_band.params["spatial_bw"] < tune.SPATIAL_RANGE[1]
     assert _true_mse(y, with_band.passband(y.shape), clean) < 0.8 * _true_mse(y, without.passband(y.shape), clean)
     assert with_band.predicted_mse == pytest.approx(tune.sure(y, with_band.passband(y.shape), 0.2), rel=1e-4)
+
+
+def _bowl(space, target, scale):
+    """An analytic objective: a quadratic bowl at ``target`` (internal coordinates)."""
+    def score(qs):
+        return np.array([float((((np.asarray(q) - target) / scale) ** 2).sum()) for q in qs])
+    return score
+
+
+def test_pattern_search_travels_to_a_far_optimum_within_the_refine_budget():
+    space = tune._space("hyperfan", (0.2, 0.75), (0.002, 0.32), 4.0, (0.02, 0.64), tune.MIN_FAN)
+    # the applied optimum of a Lytro capture lay this far from the reduced spectrum's
+    start = np.array([0.24, 0.40, math.log(0.13), math.log(0.058), math.log(0.23)])
+    target = np.array([0.52, 0.63, math.log(0.032), math.log(0.049), math.log(0.27)])
+    scale = np.array([0.05, 0.05, 0.3, 0.3, 0.3])
+    score = _bowl(space, target, scale)
+    f0 = float(score([start])[0])
+    q, f = tune._pattern(tune._guarded(space, score), space, start, f0, 24)
+    qc, fc = tune._compass(tune._guarded(space, score), _half_steps(space), start, f0, 24)
+    assert f < 0.05 * f0  # most of the way, in 24 evaluations
+    assert f < fc  # the compass at half steps (the refinement before) ends farther
+    np.testing.assert_allclose(q[:2], target[:2], atol=0.06)
+
+
+def test_pattern_search_keeps_a_fan_at_least_min_fan_wide():
+    space = tune._space("hyperfan", (0.0, 0.5), (0.002, 0.32), 4.0, None, tune.MIN_FAN)
+    target = np.array([0.3, 0.3, math.log(0.05), math.log(0.05)])  # a plane: narrower than a fan may be
+    score = tune._guarded(space, _bowl(space, target, np.array([0.05, 0.05, 0.3, 0.3])))
+    start = np.array([0.0, 0.5, math.log(0.1), math.log(0.1)])
+    q, f = tune._pattern(score, space, start, float(score([start])[0]), 60)
+    assert math.isfinite(f) and space.valid(q)
+    assert q[1] - q[0] >= tune.MIN_FAN - 1e-9
+    assert abs((q[0] + q[1]) / 2 - 0.3) < 0.03  # centred on the plane
+
+
+def _half_steps(space):
+    from dataclasses import replace
+
+    return replace(space, steps=space.steps / 2)
