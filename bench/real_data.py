@@ -176,7 +176,8 @@ def run_case(case: Case, level: float, args) -> tuple[list[dict], dict]:
         else:
             family, spatial = LINEAR[name]
             t0 = time.perf_counter()
-            res = tune.auto(noisy, family, spatial=spatial, boundary=BOUNDARY)
+            budget = {} if args.refine_evaluations is None else {"refine_evaluations": args.refine_evaluations}
+            res = tune.auto(noisy, family, spatial=spatial, boundary=BOUNDARY, **budget)
             t_tune = time.perf_counter() - t0
             est_sigma = res.noise.rms_sigma if res.noise is not None else est_sigma
             t0 = time.perf_counter()
@@ -291,6 +292,8 @@ def main(argv=None) -> int:
     ap.add_argument("--bm3d-views", default="subset", choices=("subset", "all"),
                     help="BM3D on every other view in t and s (and the corners, the centre), or on all views")
     ap.add_argument("--seed", type=int, default=0, help="seed of the noise")
+    ap.add_argument("--refine-evaluations", type=int, default=None,
+                    help="tune.auto's budget on the applied filter (default: its own, 24)")
     ap.add_argument("--machine", default=None, help="name in the result files (default: CPU model and cores)")
     ap.add_argument("--results", default=str(ROOT / "bench" / "results"))
     args = ap.parse_args(argv)
@@ -317,7 +320,7 @@ def main(argv=None) -> int:
     meta = {"machine": info, "mode": "quick" if args.quick else "full", "date": time.strftime("%Y-%m-%d %H:%M:%S"),
             "provenance": source, "seed": args.seed, "inputs": inputs, "total_s": time.perf_counter() - t_all,
             "load_start": load_start, "load_end": [round(x, 2) for x in os.getloadavg()],
-            "bm3d_views": args.bm3d_views, "crop": args.crop}
+            "bm3d_views": args.bm3d_views, "crop": args.crop, "refine_evaluations": args.refine_evaluations}
     stem = out / f"real_data-{name}"
     flat = [{k: v for k, v in r.items() if k != "input"} | {"input_psnr": r["input"]["psnr"],
                                                               "input_psnr_cv": r["input"]["psnr_cv"]} for r in rows]
