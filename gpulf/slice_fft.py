@@ -11,7 +11,7 @@ transform zero-padded in (v, u) so that nothing wraps into the cropped view (the
 sizes of :func:`gpulf.reference.linear_size`). :class:`SliceFFT` keeps the light field and
 the spectra of every view resident on its FFT engine (host for scipy/numpy, the GPU for
 cupy), one array per camera row, and the kernel slices' spectra as views need them
-(transformed in batches, only the rows that hold taps), so a further view costs the spectra
+(transformed in batches; on the host only the rows that hold taps), so a further view costs the spectra
 of its new kernel slices, one multiply-accumulate per camera row (batched over the row's
 views; on the host in cache-sized bands shared among the cores) and one inverse transform
 per channel. Without a weight map the filtered weight needs no view spectra: it is the
@@ -210,7 +210,7 @@ class SliceFFT:
         b_hi = s0 + origin[1] - sl  # slices b_hi down to b_lo for s = sl .. sh
         b_lo = s0 + origin[1] - sh
         kf.ensure(range(t0 + origin[0] - th, t0 + origin[0] - tl + 1), range(b_lo, b_hi + 1))
-        eng, xp = self.engine, self.engine.xp
+        eng = self.engine
         rows = [(X[t][sl:sh + 1], kf.row(t0 - t + origin[0], b_lo, b_hi + 1)[::-1])  # s ascending
                 for t in range(tl, th + 1)]
         planes, lv, lh = X[tl].shape[1:]
@@ -273,11 +273,11 @@ class _KernelSpectra:
         a_idx, b_idx = a_idx + a_range.start, b_idx + b_range.start
         kv, ku = self.kernel.shape[2:]
         eng = self.engine
+        # padded in u only: the transform along v pads (or cuts) the kernel's rows itself.
+        # Columns past L are cut, not wrapped: they reach no pixel of the crop.
+        cols = min(ku, self.L[1])
         for i in range(0, len(a_idx), self.BATCH):
             a, b = a_idx[i:i + self.BATCH], b_idx[i:i + self.BATCH]
-            # padded in u only: the transform along v pads (or cuts) the kernel's rows itself.
-            # Columns past L are cut, not wrapped: they reach no pixel of the crop.
-            cols = min(ku, self.L[1])
             buf = np.zeros((len(a), kv, self.L[1]), self.dtype)
             buf[:, :, :cols] = self.kernel[a, b][..., :cols]
             spec = eng.rfft2(buf, self.L)
