@@ -56,9 +56,9 @@ PASSBANDS = {
 }
 #: Tiled layouts swept (columns x rows per work-group, per work-item, halo, quads per block).
 LAYOUTS = [dict(tu=tu, tv=tv, q=q, r=r, hu=h, hv=h, qb=qb) for tu, tv, q, r, h, qb in [
-    (80, 16, 5, 2, 16, 8), (80, 16, 5, 1, 16, 8), (96, 16, 3, 2, 16, 8), (56, 16, 7, 1, 16, 8),
-    (80, 16, 5, 2, 8, 8), (40, 16, 5, 2, 16, 8), (84, 16, 7, 2, 12, 8), (80, 24, 5, 2, 12, 8),
-    (80, 8, 5, 1, 16, 8), (80, 16, 5, 2, 16, 32), (56, 8, 7, 1, 16, 8), (80, 16, 5, 2, 16, 2),
+    (56, 16, 7, 1, 16, 8), (80, 16, 5, 1, 16, 8), (56, 32, 7, 1, 16, 8), (40, 16, 5, 1, 16, 8),
+    (40, 32, 5, 1, 16, 8), (56, 16, 7, 1, 16, 16), (80, 16, 5, 2, 16, 8), (96, 16, 3, 2, 16, 8),
+    (80, 8, 5, 1, 16, 8), (56, 16, 7, 1, 12, 8), (84, 16, 7, 2, 12, 8), (80, 16, 5, 2, 16, 2),
 ]]
 #: Warp compiles each layout with NVRTC: fewer of them.
 WARP_LAYOUTS = 4
@@ -174,13 +174,27 @@ def bench_backend(name: str, lf: np.ndarray, sets: dict, exact: dict, base: dict
     rh = rt = None
     fma = peak.get("peak_fma_per_s")
 
-    def row(kind, setname, taps, seconds, **extra):
+    def row(kind, setname, taps, seconds, kernel_s=None, **extra):
         mads = in_view(taps, c, (nt, ns)) * nv * nu * nc
         d = {"kind": kind, "set": setname, "taps": len(taps), "median_s": seconds, "mad_per_s": mads / seconds,
              "speedup_vs_cufft": base[setname]["median_s"] / seconds if base else None, **extra}
+        if kernel_s:
+            d["kernel_s"], d["kernel_mad_per_s"] = kernel_s, mads / kernel_s
         if fma:
             d["fraction_of_fp32_peak"] = d["mad_per_s"] / fma
+            if kernel_s:
+                d["kernel_fraction_of_fp32_peak"] = d["kernel_mad_per_s"] / fma
         return d
+
+    def timed(fn):
+        """Wall time of a render (median) and, for the tiled kernels, the kernel's own device
+        time (median over the launches; None for the gather kernels)."""
+        be.profile, be.kernel_seconds = True, []
+        try:
+            tm = timeit(fn, reps=args.reps)
+        finally:
+            be.profile = False
+        return tm, (statistics.median(be.kernel_seconds) if be.kernel_seconds else None)
 
     layouts = (LAYOUTS if name != "warp" else LAYOUTS[:WARP_LAYOUTS]) if not args.quick else LAYOUTS[:2]
     layouts = layouts[: args.layouts or None]
@@ -196,12 +210,13 @@ def bench_backend(name: str, lf: np.ndarray, sets: dict, exact: dict, base: dict
         for lay in layouts:
             be.tile = tiles.TileConfig(**lay)
             try:
-                tm = timeit(lambda: r.render_slice(t, c, method="spatial"), reps=args.reps)
+                tm, ks = timed(lambda: r.render_slice(t, c, method="spatial"))
             except Exception as exc:  # one failing layout must not end the run
                 res["sweep"].append({"kind": "sweep", "set": setname, "kernel": f"tiled {lay}", "error": str(exc)})
                 continue
             fill = tiles.pack(t.offsets, t.weights, be.tile).fill
-            res["sweep"].append(row("sweep", setname, t, tm["median_s"], kernel=f"tiled {lay}", fill=fill, layout=lay))
+            res["sweep"].append(row("sweep", setname, t, tm["median_s"], ks, kernel=f"tiled {lay}", fill=fill,
+                                    layout=lay))
         ok = [s for s in res["sweep"] if s["set"] == setname and "layout" in s]
         best[setname] = min(ok, key=lambda s: s["median_s"])["layout"]
         clock.log(f"{name} {setname}: best layout {best[setname]}")
@@ -220,8 +235,8 @@ def bench_backend(name: str, lf: np.ndarray, sets: dict, exact: dict, base: dict
         for k in counts:
             t = all_taps.keep(count=k)
             img = r.render_slice(t, c, method="spatial", clamp=False)
-            tm = timeit(lambda: r.render_slice(t, c, method="spatial"), reps=args.reps)
-            res["slice"].append(row("slice", setname, t, tm["median_s"], psnr_exact=metrics.psnr(img, ex),
+            tm, ks = timed(lambda: r.render_slice(t, c, method="spatial"))
+            res["slice"].append(row("slice", setname, t, tm["median_s"], ks, psnr_exact=metrics.psnr(img, ex),
                                     max_err=float(np.abs(img - ex).max())))
         keep40 = keep_for([s for s in res["slice"] if s["set"] == setname], 40.0)
         res.setdefault("keep40", {})[setname] = keep40["taps"] if keep40 else None
@@ -315,8 +330,10 @@ def run(args) -> None:
     # the exact slice by 2D FFTs on the engine
     res["slice_fft"] = []
     for name, (pb, _, _) in sets.items():
-        # once per process: the engine's element-wise kernels compile on their first use
-        slice_fft.SliceFFT(lf[:3, :3, :64, :64], engine=eng).render(pb, (1, 1))
+        # once per process, as for the baseline: the engine's element-wise kernels compile and
+        # its FFT plans are made on their first use (five camera rows: the transforms' shapes
+        # and full batches of the whole light field)
+        slice_fft.SliceFFT(lf[:5], engine=eng).render(pb, (2, c[1]))
         fast = slice_fft.SliceFFT(lf, engine=eng)
         fast.upload()  # the light field resident, as for cuFFT
         t0 = time.perf_counter()
@@ -374,17 +391,18 @@ def summarise(res: dict) -> str:
                           {"first_s": ".4f", "first_with_design_s": ".4f", "further_s": ".4f", "first_over_cufft": ".3f", "further_over_cufft": ".4f",
                            "max_err_vs_float64": ".1e"}))
     f3 = {"median_s": ".5f", "mad_per_s": ".3g", "fraction_of_fp32_peak": ".3f", "speedup_vs_cufft": ".2f",
-          "psnr_exact": ".1f", "max_err": ".1e", "fill": ".2f"}
+          "psnr_exact": ".1f", "max_err": ".1e", "fill": ".2f", "kernel_s": ".5f", "kernel_fraction_of_fp32_peak": ".3f"}
     for b in res["kernels"]:
         if "error" in b:
             lines.append(f"\n{b['backend']}: failed: {b['error']}")
             continue
         lines.append(f"\n### {b['backend']} on {b['device']}\n\nkernel sweep (one slice):\n")
         lines.append(markdown(b["sweep"], ["set", "kernel", "taps", "median_s", "mad_per_s", "fraction_of_fp32_peak",
-                                           "fill", "speedup_vs_cufft"], f3))
+                                           "kernel_s", "kernel_fraction_of_fp32_peak", "fill", "speedup_vs_cufft"], f3))
         lines.append(f"\nslice by the tiled kernel, layout {b['layout']}:\n")
         lines.append(markdown(b["slice"], ["set", "taps", "median_s", "psnr_exact", "max_err", "mad_per_s",
-                                           "fraction_of_fp32_peak", "speedup_vs_cufft"], f3))
+                                           "fraction_of_fp32_peak", "kernel_s", "kernel_fraction_of_fp32_peak",
+                                           "speedup_vs_cufft"], f3))
         lines.append(f"\ntap counts from which every larger count keeps >= 40 dB: {b.get('keep40')}\n")
         lines.append(markdown(b["precision"], ["set", "variant", "taps", "median_s", "psnr_exact", "speedup_vs_cufft"],
                               f3))

@@ -17,6 +17,14 @@
  * multiply-adds per Q + 3 local loads. Q is odd, so a warp's work-items read distinct
  * banks; the row pitch RP is chosen by the host for the same reason.
  *
+ * Staging is much of the kernel's time: on an NVIDIA H200 (17x17x1024x1024x3, hyperfans of
+ * bench/gpu.py) a slice with its global loads replaced by constants ran 1.25x (40,000 taps)
+ * to 1.8x (2,000 taps) faster. So a row is staged by one warp (TW work-items), each lane
+ * issuing all its KF loads of the row (two rows at a time) before its first store, with one
+ * 64-bit index per row; a flat loop over the tile (one load, then its store, some 25 integer
+ * operations per float) was 1.2x (40,000 taps) to 1.6x (2,000 taps) slower.
+ * The next quad's offset and weights are read while the current one is applied.
+ *
  * Weights: with HAS_WEIGHT the weight map W is staged as one more plane and the channels
  * are staged as W x; B is then that plane's sum. Without a weight map and with HOST_WEIGHT,
  * B comes from the prefix table `btab` of the per-offset weight sums (one output view,
@@ -52,6 +60,15 @@
 #define WS (TU + HU)       /* staged columns */
 #define PLANE (ROWS * RP)  /* floats per staged plane */
 #define WIN (Q + 3)        /* a quad's register window */
+#define SE (WS * NC)       /* floats of one staged row in global memory */
+#if NTH % 32 == 0
+#define TW 32              /* work-items staging one row: a warp */
+#else
+#define TW NTH             /* (a work-group that is no whole number of warps: all of it) */
+#endif
+#define NSW (NTH / TW)     /* rows staged at once */
+#define KF ((SE + TW - 1) / TW) /* floats of a row per work-item */
+#define KW ((WS + TW - 1) / TW) /* weight columns of a row per work-item */
 
 __kernel __attribute__((reqd_work_group_size(NTH, 1, 1))) void convolve_tiled(
     __global const STORE_T *restrict x,    /* (Nt, Ns, Nv, Nu, NC) */
@@ -73,6 +90,7 @@ __kernel __attribute__((reqd_work_group_size(NTH, 1, 1))) void convolve_tiled(
 {
     __local float tile[NP * PLANE];
     const int lid = get_local_id(0);
+    const int lane = lid % TW, sw = lid / TW;
     const int tx = lid % NTU, ty = lid / NTU;
     const int u_t = get_group_id(0) * TU, v_t = get_group_id(1) * TV;
     const int z = get_group_id(2);
@@ -100,40 +118,66 @@ __kernel __attribute__((reqd_work_group_size(NTH, 1, 1))) void convolve_tiled(
         const long vbase = ((long)tt * Ns + ss) * view_px;
         const int v_s = v_t + gi.z, u_s = u_t + gi.w;
         barrier(CLK_LOCAL_MEM_FENCE); /* the last group's reads are done */
+        /* Staging: warp `sw` of the work-group stages rows sw, sw + NSW, ...; in a row its lane
+         * stages floats lane + TW k (k < KF) of the row's WS NC consecutive floats in global
+         * memory (coalesced), all KF loads issued before the first store. */
+        const long origin = vbase + (long)v_s * Nu + u_s, gbase = origin * NC;
 #if NP > NC
-        for (int e = lid; e < rows * WS; e += NTH) {
-            const int r = e / WS, col = e - r * WS;
-            const int v = v_s + r, u = u_s + col;
-            const int in = (uint)v < (uint)Nv && (uint)u < (uint)Nu;
+        for (int r = sw; r < rows; r += NSW) {
+            const int vin = (uint)(v_s + r) < (uint)Nv;
+#pragma unroll
+            for (int k = 0; k < KW; ++k) {
+                const int col = lane + TW * k;
+                if (col < WS) {
+                    const int in = vin && (uint)(u_s + col) < (uint)Nu;
 #if HAS_WEIGHT
-            tile[NC * PLANE + r * RP + col] = in ? LOAD(wmap, vbase + (long)v * Nu + u) : 0.0f;
+                    tile[NC * PLANE + r * RP + col] = in ? LOAD(wmap, origin + (long)r * Nu + col) : 0.0f;
 #else
-            tile[NC * PLANE + r * RP + col] = in ? 1.0f : 0.0f;
+                    tile[NC * PLANE + r * RP + col] = in ? 1.0f : 0.0f;
 #endif
+                }
+            }
         }
 #if HAS_WEIGHT
         barrier(CLK_LOCAL_MEM_FENCE); /* the weights, before the channels multiply by them */
 #endif
 #endif
-        /* channels: consecutive work-items read consecutive floats of a row (coalesced) */
-        for (int e = lid; e < rows * WS * NC; e += NTH) {
-            const int r = e / (WS * NC), f = e - r * (WS * NC);
-            const int col = f / NC, ch = f - col * NC;
-            const int v = v_s + r, u = u_s + col;
-            const int in = (uint)v < (uint)Nv && (uint)u < (uint)Nu;
-            float val = in ? LOAD(x, (vbase + (long)v * Nu + u) * NC + ch) : 0.0f;
+#pragma unroll 2 /* two rows' loads in flight */
+        for (int r = sw; r < rows; r += NSW) {
+            const int vin = (uint)(v_s + r) < (uint)Nv;
+            const long xrow = gbase + (long)r * Nu * NC;
+            float val[KF];
+#pragma unroll
+            for (int k = 0; k < KF; ++k) {
+                const int f = lane + TW * k;
+                val[k] = f < SE && vin && (uint)(u_s + f / NC) < (uint)Nu ? LOAD(x, xrow + f) : 0.0f;
+            }
+#pragma unroll
+            for (int k = 0; k < KF; ++k) {
+                const int f = lane + TW * k;
+                if (f < SE) {
+                    const int col = f / NC, ch = f - col * NC;
 #if HAS_WEIGHT
-            val *= tile[NC * PLANE + r * RP + col];
+                    val[k] *= tile[NC * PLANE + r * RP + col];
 #endif
-            tile[ch * PLANE + r * RP + col] = val;
+                    tile[ch * PLANE + r * RP + col] = val[k];
+                }
+            }
         }
         barrier(CLK_LOCAL_MEM_FENCE);
 #pragma unroll
         for (int j = 0; j < VB; ++j) {
-            const int q1 = starts[g * (VB + 1) + j + 1];
-            for (int qi = starts[g * (VB + 1) + j]; qi < q1; ++qi) {
-                const int qo = quads[qi];
-                const float4 w = qw[qi];
+            const int q0 = starts[g * (VB + 1) + j], q1 = starts[g * (VB + 1) + j + 1];
+            /* the next quad's offset and weights are read while this one is applied */
+            int qo_next = q0 < q1 ? quads[q0] : 0;
+            float4 w_next = q0 < q1 ? qw[q0] : (float4)(0.0f);
+            for (int qi = q0; qi < q1; ++qi) {
+                const int qo = qo_next;
+                const float4 w = w_next;
+                if (qi + 1 < q1) {
+                    qo_next = quads[qi + 1];
+                    w_next = qw[qi + 1];
+                }
                 const int at = ((ty * R + (qo >> 16)) * RP) + tx * Q + (qo & 0xffff);
 #pragma unroll
                 for (int r = 0; r < R; ++r)

@@ -93,6 +93,26 @@ def test_config_checks():
         tiles.plan(np.zeros((1, 4), int), np.ones(1, np.float32), [(0, 1)], (1, 1), tiles.TileConfig(vb=2), True)
 
 
+def test_plans_are_shared_by_equal_taps_and_read_only():
+    taps = fir.design(HF, views=(5, 5)).keep(count=400)
+    cfg = tiles.TileConfig(tu=10, tv=4, q=5, r=1)
+    a = tiles.plan(taps.offsets, taps.weights, [(12, 13)], (5, 5), cfg, True)
+    assert tiles.plan(taps.offsets.copy(), taps.weights.copy(), [(12, 13)], (5, 5), cfg, True) is a
+    for arr in (a.tables, a.pack.quads, a.pack.weights, a.pack.groups, a.chunks[0][0]):
+        assert not arr.flags.writeable
+    # anything a plan depends on makes another one
+    w = taps.weights.copy()
+    w[0] *= 2
+    others = [tiles.plan(taps.offsets, w, [(12, 13)], (5, 5), cfg, True),
+              tiles.plan(taps.offsets, taps.weights, [(11, 12)], (5, 5), cfg, True),
+              tiles.plan(taps.offsets, taps.weights, [(12, 13)], (5, 6), cfg, True),
+              tiles.plan(taps.offsets, taps.weights, [(12, 13)], (5, 5), cfg.with_(qb=4), True),
+              tiles.plan(taps.offsets, taps.weights, [(12, 13)], (5, 5), cfg, False)]
+    assert all(o is not a for o in others) and len({id(o) for o in others}) == len(others)
+    # and a shared plan packs exactly the taps given (the layout's own oracle, unpack)
+    assert unpack(others[0].pack, cfg) == {(0, *map(int, o)): float(x) for o, x in zip(taps.offsets, w)}
+
+
 def test_accumulation_constant_counts_the_quads_taps():
     assert tiles.accumulation_c(8) == base.accumulation_c(32)
     assert tiles.accumulation_c(1) == base.accumulation_c(4)
@@ -127,11 +147,15 @@ LAYOUTS = [
     tiles.TileConfig(tu=6, tv=4, q=3, r=2, hu=4, hv=3, qb=2),  # many tiles and split groups
     tiles.TileConfig(tu=10, tv=3, q=5, r=1, hu=8, hv=8, qb=8, vb=2),
     tiles.TileConfig(tu=7, tv=2, q=7, r=2, hu=16, hv=16, qb=1, vb=3),
+    # work-groups of whole warps (rows staged a warp each, fewer rows than warps at times)
+    # and of 48 work-items (no whole number of warps: all of them stage each row)
+    tiles.TileConfig(tu=32, tv=4, q=1, r=1, hu=5, hv=2, qb=3),
+    tiles.TileConfig(tu=15, tv=16, q=5, r=1, hu=6, hv=5, qb=4),
 ]
 
 
 def test_the_gpu_default_layouts_against_the_oracle(tiled):
-    """Each backend's GPU layout (set from the H200 sweep) runs here too, on a light field
+    """Each backend's GPU layout (set from the H100 sweep) runs here too, on a light field
     larger than its tile."""
     tiled.tile = type(tiled).tiles[1]
     lf = np.random.default_rng(8).random((3, 3, 40, 170, 3), dtype=np.float32)
@@ -142,7 +166,7 @@ def test_the_gpu_default_layouts_against_the_oracle(tiled):
     assert (np.abs(out - ref) <= bound(lf, taps, None, ref, wout, base.kernel_c(tiled))).all()
 
 
-@pytest.mark.parametrize("layout", LAYOUTS, ids=["small", "vb2", "vb3"])
+@pytest.mark.parametrize("layout", LAYOUTS, ids=["small", "vb2", "vb3", "warps", "48"])
 @pytest.mark.parametrize("weighted", [False, True], ids=["ones", "weights"])
 def test_tiled_kernels_against_the_oracle(tiled, layout, weighted):
     tiled.tile = layout
@@ -200,3 +224,17 @@ def test_tiled_weight_table_equals_the_weight_plane(tiled):
                                return_weight=True)
     sb = np.abs(taps.weights).sum()
     assert np.abs(wa - wb).max() <= 2 * base.kernel_c(tiled) * 2**-24 * sb
+
+
+def test_profile_records_each_tiled_launch(tiled):
+    tiled.tile = LAYOUTS[0]
+    lf = np.random.default_rng(10).random((3, 3, 8, 9, 1), dtype=np.float32)
+    taps = fir.design(HF, views=(3, 3)).keep(fraction=0.1)
+    tiled.profile, tiled.kernel_seconds = True, []
+    try:
+        gpulf.render_slice(lf, taps, (1, 1), backend=tiled)
+    finally:
+        tiled.profile = False
+    assert len(tiled.kernel_seconds) == 1 and 0 < tiled.kernel_seconds[0] < 60
+    gpulf.render_slice(lf, taps, (1, 1), backend=tiled)  # profiling off: nothing recorded
+    assert len(tiled.kernel_seconds) == 1

@@ -258,8 +258,12 @@ class KernelBackend(Backend):
     pixels), by :attr:`tiled`.
     """
 
-    #: Default tile layouts ``(CPU device, GPU device)``.
-    tiles: ClassVar[tuple[tiles.TileConfig, tiles.TileConfig]] = (tiles.TileConfig(), tiles.TileConfig())
+    #: Default tile layouts ``(CPU device, GPU device)``. On an NVIDIA H100
+    #: (bench/results/gpu-tiled2-*-h100) 40x16 pixels per work-group, 5x1 per work-item, was
+    #: the fastest layout over both hyperfans of 17x17x1024x1024x3 for OpenCL (of eight) and
+    #: for Warp (of four): 3.8e12 and 1.6e12 multiply-adds/s at 40,000 taps.
+    tiles: ClassVar[tuple[tiles.TileConfig, tiles.TileConfig]] = (tiles.TileConfig(),
+                                                                  tiles.TileConfig(tu=40, q=5, r=1))
 
     def __init__(self, device: Any, label: str, gpu: bool = False):
         super().__init__(device, label, gpu)
@@ -267,6 +271,11 @@ class KernelBackend(Backend):
         self.tiled = gpu
         #: The tiled kernels' layout (:class:`~gpulf.backends.tiles.TileConfig`).
         self.tile = self.tiles[1] if gpu else self.tiles[0]
+        #: While True, each tiled kernel launch waits for its end and appends its device time
+        #: in seconds to :attr:`kernel_seconds` (benchmarks: the kernel apart from the host's
+        #: share of a render).
+        self.profile = False
+        self.kernel_seconds: list[float] = []
 
     @abstractmethod
     def tiled_limits(self) -> tuple[int, int]:
@@ -546,18 +555,21 @@ def execute_gather(
     """
     nt, ns, nv, nu, nc = job.shape
     lo, hi = job.chunks[0][0], job.chunks[-1][1]
-    out = np.zeros((hi - lo, nv, nu, nc), dtype=job.x.dtype)
-    wout = np.zeros((hi - lo, nv, nu), dtype=job.x.dtype) if return_weight else None
-    if job.ntaps == 0:
-        return out, wout  # no tap lands anywhere: every sample is invalid
+    if job.ntaps == 0:  # no tap lands anywhere: every sample is invalid
+        return (np.zeros((hi - lo, nv, nu, nc), dtype=job.x.dtype),
+                np.zeros((hi - lo, nv, nu), dtype=job.x.dtype) if return_weight else None)
     if uses_tiled(backend, job):
         tp = tiled_plan(backend, job)
         results = backend.gather_tiled(job, tp, clamp=clamp, min_weight=min_weight, return_weight=return_weight,
                                        half=job.storage == "half")
     else:
         results = (normalise(acc, wacc, clamp, min_weight) for acc, wacc in backend.gather(job))
-    if len(job.chunks) > 1:
-        results = progress(results, total=len(job.chunks), desc=desc or "views", unit="chunk")
+    if len(job.chunks) == 1:  # one chunk (a slice): its arrays are the output, not copied again
+        o, wo = next(iter(results))
+        return o.astype(job.x.dtype, copy=False), None if wo is None else wo.astype(job.x.dtype, copy=False)
+    results = progress(results, total=len(job.chunks), desc=desc or "views", unit="chunk")
+    out = np.zeros((hi - lo, nv, nu, nc), dtype=job.x.dtype)
+    wout = np.zeros((hi - lo, nv, nu), dtype=job.x.dtype) if return_weight else None
     for (a, b), (o, wo) in zip(job.chunks, results):
         out[a - lo : b - lo] = o
         if wout is not None:

@@ -13,6 +13,7 @@ and :mod:`gpulf.backends.base` for the accumulation bound.
 from __future__ import annotations
 
 import threading
+import weakref
 from collections.abc import Iterator
 from typing import Any
 
@@ -90,10 +91,6 @@ class OpenCLBackend(KernelBackend):
     #: per term (bench/results/kernels-cpu-*: 9x9x128x128x3, 2 cores, rows 8); the GPU
     #: default waits for a measurement (bench/gpu.py).
     blocks = (16, 1)
-    #: On an NVIDIA H200 (bench/results/gpu-opencl-*-h200) 80x16 pixels per work-group, 5x1
-    #: per work-item, was the fastest of eight layouts for both hyperfans of 17x17x1024x1024x3
-    #: (2.16e12 multiply-adds/s at 40,000 taps, 7 % above the shared default 56x16, 7x1).
-    tiles = (tiles.TileConfig(), tiles.TileConfig(tu=80, q=5, r=1))
 
     @classmethod
     def devices(cls) -> list[tuple[str, Any]]:
@@ -125,7 +122,10 @@ class OpenCLBackend(KernelBackend):
         cl_device, context = device
         super().__init__(device, label, gpu=bool(cl_device.type & cl.device_type.GPU))
         self.cl_device, self.context = cl_device, context
-        self.queue = cl.CommandQueue(self.context)
+        # profiling costs a time stamp per command; the tiled kernels report their time from it
+        self.queue = cl.CommandQueue(self.context, properties=cl.command_queue_properties.PROFILING_ENABLE)
+        #: Device copies of the arrays of each tiled plan used (plans are shared: tiles.plan).
+        self._plan_buffers: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
         self._cpu = bool(self.cl_device.type & cl.device_type.CPU)
         #: Output columns per work-item of the gather (:data:`LANES`): 8 on a CPU device,
         #: whose OpenCL compiler does not vectorise across work-items (on PoCL 1.7x faster
@@ -225,27 +225,22 @@ class OpenCLBackend(KernelBackend):
         _, kernels = program(self.context, "tiled.cl", defines, ("-cl-fp32-correctly-rounded-divide-sqrt",))
         kernel = kernels["convolve_tiled"]
         x_buf, w_buf = job.resident or self.upload(job.x, job.w, half=half)
-        mf = cl.mem_flags
-
-        def const(a: np.ndarray) -> Any:
-            return cl.Buffer(self.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(a))
-
-        p = tp.pack
-        bufs = [const(p.groups.reshape(-1, 4)), const(p.rows), const(p.starts), np.int32(len(p.rows)),
-                const(p.quads), const(p.weights)]
-        table = const(tp.tables)
+        bufs, table, per_chunk = self._tiled_buffers(tp)
         gu, gv = tiles.launch_grid(nv, nu, cfg)
-        for (sets, boxes, toffs, slots), (lo, hi) in zip(tp.chunks, job.chunks):
+        for (sets, _, _, slots), (sets_b, boxes_b, toffs_b) in zip(tp.chunks, per_chunk):
             z = len(sets)
             out = self._output(z * cfg.vb * nv * nu * nc * 4)
             wout = self._output(z * cfg.vb * nv * nu * 4)
-            args = [x_buf, w_buf, *bufs, const(sets), np.int32(nt), np.int32(ns), np.int32(nv), np.int32(nu),
-                    table, const(boxes), const(toffs), np.float32(min_weight), out, wout]
+            args = [x_buf, w_buf, *bufs, sets_b, np.int32(nt), np.int32(ns), np.int32(nv), np.int32(nu),
+                    table, boxes_b, toffs_b, np.float32(min_weight), out, wout]
             try:
                 kernel.set_args(*args)
-                cl.enqueue_nd_range_kernel(self.queue, kernel, (gu * cfg.threads, gv, z), (cfg.threads, 1, 1))
+                event = cl.enqueue_nd_range_kernel(self.queue, kernel, (gu * cfg.threads, gv, z), (cfg.threads, 1, 1))
             except cl.Error as exc:
                 raise BackendError(f"OpenCL tiled kernel launch on {self.label} failed: {exc}") from None
+            if self.profile:
+                event.wait()
+                self.kernel_seconds.append((event.profile.end - event.profile.start) * 1e-9)
             host = np.empty((z * cfg.vb, nv, nu, nc), dtype=np.float32)
             cl.enqueue_copy(self.queue, host, out)
             hw = None
@@ -253,6 +248,23 @@ class OpenCLBackend(KernelBackend):
                 hw = np.empty((z * cfg.vb, nv, nu), dtype=np.float32)
                 cl.enqueue_copy(self.queue, hw, wout)
             yield tiles.in_view_order(host, hw, slots)
+
+    def _tiled_buffers(self, tp: tiles.TiledPlan) -> tuple[list, Any, list]:
+        """Device copies of a tiled plan's arrays, made at its first use on this backend:
+        the pack's (groups, rows, starts, count, quads, weights), the prefix tables, and
+        per chunk (sets, boxes, table offsets)."""
+        if tp not in self._plan_buffers:
+            flags = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
+
+            def const(a: np.ndarray) -> Any:
+                return cl.Buffer(self.context, flags, hostbuf=np.ascontiguousarray(a))
+
+            p = tp.pack
+            bufs = [const(p.groups.reshape(-1, 4)), const(p.rows), const(p.starts), np.int32(len(p.rows)),
+                    const(p.quads), const(p.weights)]
+            per_chunk = [(const(sets), const(boxes), const(toffs)) for sets, boxes, toffs, _ in tp.chunks]
+            self._plan_buffers[tp] = (bufs, const(tp.tables), per_chunk)
+        return self._plan_buffers[tp]
 
     def shift_sums(self, job: ShiftJob) -> tuple[np.ndarray, np.ndarray]:
         nt, ns, nv, nu, nc = job.x.shape

@@ -36,7 +36,10 @@ each at most ``S_B`` in magnitude: ``|B^ - B| <= 7 u S_B``, inside ``c u S_B`` f
 
 from __future__ import annotations
 
+import hashlib
 import math
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass, replace
 from functools import lru_cache
 
@@ -60,9 +63,9 @@ class TileConfig:
     The default (56 x 16 pixels per work-group, 7 columns per work-item) is, among the
     layouts ``bench/kernel_resources.py`` compiles for an H100 (sm_90), one that keeps every
     sum in registers with the most multiply-adds per local load (28 per 10) and room for
-    five work-groups per SM (OpenCL: 101 registers; Warp: 178). On an NVIDIA H200
-    (``bench/gpu.py``, bench/results/gpu-*-h200) it was Warp's fastest layout at 40,000 taps;
-    OpenCL on GPUs defaults to 80 x 16 with 5 x 1 per work-item, its fastest there.
+    five work-groups per SM (OpenCL: 101 registers; Warp: 178). GPUs default to 40 x 16
+    with 5 x 1 per work-item, both backends' fastest on an NVIDIA H100 (``bench/gpu.py``,
+    :attr:`gpulf.backends.base.KernelBackend.tiles`).
 
     Attributes
     ----------
@@ -295,9 +298,13 @@ def border_weight(table: np.ndarray, box: tuple[int, int, int, int], nv: int, nu
     return out
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class TiledPlan:
     """Everything a tiled launch needs besides the light field (:func:`plan`).
+
+    Plans are shared (:func:`plan` returns the same object for the same taps, views and
+    layout) and hashed by identity, so that a backend can keep its device copies of a plan's
+    arrays (:attr:`tables`, :attr:`pack`) between renders; their arrays are read-only.
 
     Attributes
     ----------
@@ -343,9 +350,47 @@ def plan(offsets: np.ndarray, weights: np.ndarray, chunks, grid: tuple[int, int]
     config : TileConfig
     host_weight : bool
         Use prefix tables for the weight (no weight map; only with ``config.vb == 1``).
+
+    Returns
+    -------
+    TiledPlan
+        The same (read-only) object as an earlier call with equal taps, chunks, grid, layout
+        and weight mode, while it is among the last 16 made.
     """
     if host_weight and config.vb != 1:
         raise ParameterError("prefix-table weights need one output view per work-group (vb = 1)")
+    key = _plan_key(offsets, weights, chunks, grid, config, host_weight)
+    with _PLAN_LOCK:
+        if key in _PLANS:
+            _PLANS.move_to_end(key)
+            return _PLANS[key]
+    made = _make_plan(offsets, weights, chunks, grid, config, host_weight)
+    with _PLAN_LOCK:
+        _PLANS[key] = made
+        while len(_PLANS) > _PLANS_KEPT:
+            _PLANS.popitem(last=False)
+    return made
+
+
+#: Plans kept for reuse (:func:`plan`): packing 40,000 taps takes about 15 ms on a CPU core,
+#: a third of a 17x17x1024x1024x3 slice's time on an H100 when done at every render.
+_PLANS_KEPT = 16
+_PLANS: OrderedDict[bytes, TiledPlan] = OrderedDict()
+_PLAN_LOCK = threading.Lock()
+
+
+def _plan_key(offsets, weights, chunks, grid, config, host_weight) -> bytes:
+    """A digest of everything a plan depends on (the taps by content)."""
+    h = hashlib.blake2b(digest_size=20)
+    for a in (np.ascontiguousarray(offsets), np.ascontiguousarray(weights, dtype=np.float32),
+              np.asarray(chunks, dtype=np.int64)):
+        h.update(repr((a.shape, a.dtype.str)).encode())
+        h.update(memoryview(a).cast("B"))
+    h.update(repr((tuple(grid), config, bool(host_weight))).encode())
+    return h.digest()
+
+
+def _make_plan(offsets, weights, chunks, grid, config, host_weight) -> TiledPlan:
     nt, ns = grid
     packed = pack(offsets, weights, config)
     tables, used, out = [], 0, []
@@ -369,8 +414,11 @@ def plan(offsets: np.ndarray, weights: np.ndarray, chunks, grid: tuple[int, int]
                 tables.append(table.ravel())
                 used += table.size
         out.append((np.array(sets, dtype=np.int32).reshape(-1, 2), boxes, toffs, np.array(slots, dtype=np.int64)))
-    flat = np.concatenate(tables) if tables else np.zeros(1, dtype=np.float32)
-    return TiledPlan(packed, config, host_weight, np.ascontiguousarray(flat, dtype=np.float32), tuple(out))
+    flat = np.ascontiguousarray(np.concatenate(tables) if tables else np.zeros(1), dtype=np.float32)
+    for a in (flat, packed.groups, packed.rows, packed.starts, packed.quads, packed.weights,
+              *(b for chunk in out for b in chunk)):
+        a.flags.writeable = False
+    return TiledPlan(packed, config, host_weight, flat, tuple(out))
 
 
 def in_view_order(out: np.ndarray, wout: np.ndarray | None, slots: np.ndarray):

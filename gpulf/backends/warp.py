@@ -19,8 +19,11 @@ prints on machines without a CUDA driver (:mod:`gpulf._stderr`; other messages p
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import threading
+import time
+import weakref
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
@@ -397,6 +400,8 @@ class WarpBackend(KernelBackend):
 
     def __init__(self, device: Any, label: str):
         super().__init__(device, label, gpu=device != "cpu")
+        #: Device copies of the arrays of each tiled plan used (plans are shared: tiles.plan).
+        self._plan_arrays: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
     def _array(self, a: np.ndarray, dtype: Any = None) -> Any:
         """A device array of a host array (the host memory itself on the CPU device)."""
@@ -478,6 +483,37 @@ class WarpBackend(KernelBackend):
         res.margin, res.padded = m, (xp, wpd)
         return res.padded
 
+    def _tiled_arrays(self, plan: tiles.TiledPlan) -> tuple[list, Any, list]:
+        """Device copies of a tiled plan's arrays, made at its first use on this backend: the
+        pack's (groups, starts, quads, weights), the prefix tables, and per chunk (sets,
+        boxes, table offsets)."""
+        if plan not in self._plan_arrays:
+            p = plan.pack
+            small = [self._array(p.groups, wp.vec4i), self._array(p.starts, wp.int32),
+                     self._array(p.quads, wp.int32), self._array(p.weights, wp.vec4)]
+            per_chunk = [(self._array(sets, wp.vec2i), self._array(boxes, wp.vec4i), self._array(toffs, wp.int32))
+                         for sets, boxes, toffs, _ in plan.chunks]
+            self._plan_arrays[plan] = (small, self._array(plan.tables, wp.float32), per_chunk)
+        return self._plan_arrays[plan]
+
+    @contextlib.contextmanager
+    def _timed(self) -> Iterator[None]:
+        """Time the launches inside on the device while :attr:`profile` is on (CUDA events;
+        on the CPU device the launch is synchronous)."""
+        if not self.profile:
+            yield
+            return
+        if self.device == "cpu":
+            t0 = time.perf_counter()
+            yield
+            self.kernel_seconds.append(time.perf_counter() - t0)
+            return
+        start, end = (wp.Event(self.device, enable_timing=True) for _ in range(2))
+        wp.record_event(start)
+        yield
+        wp.record_event(end)
+        self.kernel_seconds.append(wp.get_event_elapsed_time(start, end) * 1e-3)
+
     def gather_tiled(self, job: GatherJob, plan: tiles.TiledPlan, *, clamp: bool, min_weight: float,
                      return_weight: bool, half: bool) -> Iterator[tuple[np.ndarray, np.ndarray | None]]:
         nt, ns, nv, nu, nc = job.shape
@@ -487,18 +523,18 @@ class WarpBackend(KernelBackend):
         need = max(0, -int(p.groups[:, 2].min()), -int(p.groups[:, 3].min()))
         xp, wpd = self._padded(res, need)
         kernel = _tiled_kernel(nc, job.w is not None, plan.host_weight, half, clamp, cfg)
-        small = [self._array(p.groups, wp.vec4i), self._array(p.starts, wp.int32), self._array(p.quads, wp.int32),
-                 self._array(p.weights, wp.vec4)]
-        table = self._array(plan.tables, wp.float32)
+        small, table, per_chunk = self._tiled_arrays(plan)
         gu, gv = tiles.launch_grid(nv, nu, cfg)
-        for sets, boxes, toffs, slots in plan.chunks:
+        for (sets, _, _, slots), chunk_arrays in zip(plan.chunks, per_chunk):
             zc = len(sets)
             out = wp.empty((zc * cfg.vb, nv, nu, nc), dtype=wp.float32, device=self.device)
             wout = wp.empty((zc * cfg.vb, nv, nu), dtype=wp.float32, device=self.device)
-            self._launch(kernel, (gu, gv, zc, cfg.threads), [
-                xp, wpd, res.margin, *small, self._array(sets, wp.vec2i), nt, ns, nv, nu, table,
-                self._array(boxes, wp.vec4i), self._array(toffs, wp.int32), float(min_weight), out, wout,
-            ], block_dim=cfg.threads)
+            sets_a, boxes_a, toffs_a = chunk_arrays
+            with self._timed():
+                self._launch(kernel, (gu, gv, zc, cfg.threads), [
+                    xp, wpd, res.margin, *small, sets_a, nt, ns, nv, nu, table, boxes_a, toffs_a,
+                    float(min_weight), out, wout,
+                ], block_dim=cfg.threads)
             host = out.numpy()
             hw = wout.numpy() if return_weight else None
             yield tiles.in_view_order(host, hw, slots)
