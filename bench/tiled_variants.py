@@ -1,137 +1,146 @@
-"""Diagnosis of the tiled OpenCL kernel: the kernel's own device time (OpenCL profiling
-events), the host's planning time and the whole render, for variants of kernels/tiled.cl.
+"""What limits the tiled OpenCL kernel: its own device time beside variants of its source.
 
-The variants are textual edits of the kernel's source made here (a register cap, the
-multiply-adds or the staging loads replaced by constants): diagnostic only, not product code;
-``GPULF_OLD_TILED=<file>`` adds a whole older kernel source as the variant "old". Run on the
-GPU machine from the repository root:
+On the light field and the two hyperfans of ``bench/gpu.py`` (17x17x1024x1024x3, one view),
+for each variant and layout: the tiled kernel's own device time (OpenCL profiling events,
+:attr:`gpulf.backends.base.KernelBackend.profile`), the whole ``Renderer.render_slice`` call,
+the fraction of the card's FP32 peak of each, and the registers the NVIDIA compiler reports.
 
-    GPULF_OLD_TILED=old_tiled.cl OUT=bench/results python bench/tiled_variants.py
+The variants are textual edits of ``kernels/tiled.cl`` made here, for diagnosis only (their
+output is wrong): ``no-loads`` stages constants instead of reading the light field (what the
+staging's memory latency costs), ``no-mac`` drops three of each quad's four multiply-adds
+(what the arithmetic costs). ``--old FILE`` adds a whole earlier kernel source as ``old``.
+Run on the GPU machine from the repository root:
 
-Writes ``$OUT/probe.json`` (one row per variant, layout and hyperfan) and prints a profile of
-the host's share of one render. bench/results/tiled-variants-{1..4}-h200.json are four runs
-of this script on an NVIDIA H200 (2026-12-22) while the staging was rebuilt: runs 1 to 3 with
-earlier variant lists (the committed kernel of each step against the one before it), run 4
-with the list below.
+    python bench/tiled_variants.py --old old_tiled.cl
+    python bench/tiled_variants.py --quick          # a check on PoCL
+
+Prints a markdown table and writes ``bench/results/tiled-variants[-NAME]-<machine>.{md,json,csv}``.
+bench/results/tiled-variants-{1..4}-h200.json are four runs of an earlier state of this
+script (NVIDIA H200, 2026-12-22) while the staging was rebuilt, each the kernel of that step
+against the one before it; run 4 had the variants above and a register cap (no effect).
 """
-import os, sys, time, json
+
+from __future__ import annotations
+
+import re
+import statistics
+import sys
+import time
+from pathlib import Path
+
 import numpy as np
-sys.path.insert(0, os.getcwd()); sys.path.insert(0, os.path.join(os.getcwd(), "bench"))
-import pyopencl as cl
-from gpulf import design, fir, backends, progress
-from gpulf.backends import tiles, base, opencl as ocl
-from gpulf.ops import Renderer
-import gpu as G
-progress.set_quiet(True)
-EVENTS = []
-_orig = cl.enqueue_nd_range_kernel
-def rec(*a, **k):
-    ev = _orig(*a, **k); EVENTS.append(ev); return ev
-cl.enqueue_nd_range_kernel = rec
-PLAN_T = []
-_otp = base.tiled_plan
-def tp(*a, **k):
-    t = time.perf_counter(); r = _otp(*a, **k); PLAN_T.append(time.perf_counter() - t); return r
-base.tiled_plan = tp
-VARIANT = {"src": None}
-_osrc = ocl._source
-def src(name):
-    s = _osrc(name)
-    if name == "tiled.cl" and VARIANT["src"] == "HEAD":
-        return s[: s.index("/* Tiled gather")] + HEAD
-    if name == "tiled.cl" and isinstance(VARIANT["src"], list):
-        for a, b in VARIANT["src"]:
-            assert a in s, a
-            s = s.replace(a, b)
-    return s
-ocl._source = src
-lf = G.scene_lf(17, 128, 8)
-nt, ns, nv, nu, nc = lf.shape
-c = (8, 8)
-be = backends.get("opencl")
-print("device", be.label, flush=True)
-be.tiled = True
-be.queue = cl.CommandQueue(be.context, properties=cl.command_queue_properties.PROFILING_ENABLE)
-r = Renderer(lf, backend=be)
-sets = {}
-for name, n in (("narrow", 2000), ("wide", 40000)):
-    spec = dict(G.PASSBANDS[name]); pb = design.passband(spec.pop("kind"), **spec)
-    K = fir.kernel_support(pb, (nt, ns)); kernel, _ = fir.design_kernel(pb, K, dtype=np.float64)
-    t = fir.Taps.from_kernel(kernel, tuple(k // 2 for k in K)).keep(count=n)
-    sets[name] = (t, G.in_view(t, c, (nt, ns)) * nv * nu * nc)
-peak = G.gpu_peak().get("peak_fma_per_s", 33.5e12)
-HEAD = open(os.environ["GPULF_OLD_TILED"]).read() if os.environ.get("GPULF_OLD_TILED") else None
-ROWLOOP = "        for (int r = sw; r < rows; r += NSW) {\n            const int vin = (uint)(v_s + r) < (uint)Nv;\n            const long xrow"
-QOLD = """            const int q1 = starts[g * (VB + 1) + j + 1];
-            for (int qi = starts[g * (VB + 1) + j]; qi < q1; ++qi) {
-                const int qo = quads[qi];
-                const float4 w = qw[qi];
-"""
-QNEW = """            const int q0 = starts[g * (VB + 1) + j], q1 = starts[g * (VB + 1) + j + 1];
-            int qo_next = q0 < q1 ? quads[q0] : 0;
-            float4 w_next = q0 < q1 ? qw[q0] : (float4)(0.0f);
-            for (int qi = q0; qi < q1; ++qi) {
-                const int qo = qo_next;
-                const float4 w = w_next;
-                if (qi + 1 < q1) {
-                    qo_next = quads[qi + 1];
-                    w_next = qw[qi + 1];
-                }
-"""
-VARIANTS = {
-    "new": None,
-    **({"old": "HEAD"} if HEAD else {}),
-    "new-rreg96": "RREG96",
-    "new-rreg80": "RREG80",
-    "new-no-mac": [("a = fma(w.x, win[q], a);", "a += win[q] * 0.0f + w.x;"), ("a = fma(w.y, win[q + 1], a);", ""),
-               ("a = fma(w.z, win[q + 2], a);", ""), ("a = fma(w.w, win[q + 3], a);", "")],
-}
-LAYS = [dict(tu=56, tv=16, q=7, r=1, hu=16, hv=16, qb=8), dict(tu=80, tv=16, q=5, r=1, hu=16, hv=16, qb=8),
-        dict(tu=56, tv=8, q=7, r=1, hu=16, hv=16, qb=8), dict(tu=112, tv=16, q=7, r=1, hu=16, hv=16, qb=8),
-        dict(tu=56, tv=32, q=7, r=1, hu=16, hv=16, qb=8), dict(tu=56, tv=16, q=7, r=1, hu=12, hv=12, qb=8),
-        dict(tu=56, tv=16, q=7, r=1, hu=16, hv=16, qb=16), dict(tu=40, tv=16, q=5, r=1, hu=16, hv=16, qb=8)]
-_oprog = ocl.program
-def prog(ctx, fname, defines, extra=()):
-    more = ()
-    if fname == "tiled.cl" and be.gpu:
-        more = ("-cl-nv-verbose",) + ((f"-cl-nv-maxrregcount={VARIANT['src'][4:]}",) if str(VARIANT["src"]).startswith("RREG") else ())
-    return _oprog(ctx, fname, defines, tuple(extra) + more)
-ocl.program = prog
-def reglog():
-    out = []
-    for (ctx, src_, opts), (prg, _) in ocl._PROGRAMS.items():
-        try:
-            log = prg.get_build_info(be.cl_device, cl.program_build_info.LOG)
-        except Exception as exc:
-            log = repr(exc)
-        out.append(" ".join(l.strip() for l in log.splitlines() if "registers" in l or "spill" in l or "smem" in l)[:300])
-    return out
-rows = []
-for vname, v in VARIANTS.items():
-    VARIANT["src"] = v
-    for li, lay in enumerate(LAYS if vname == "new" else LAYS[:2]):
-        ocl._PROGRAMS.clear()
-        be.tile = tiles.TileConfig(**lay)
-        for sname, (t, mads) in sets.items():
-            try:
-                r.render_slice(t, c, method="spatial")  # build
-                EVENTS.clear(); PLAN_T.clear(); e2e = []
-                for _ in range(5):
-                    be.queue.finish(); t0 = time.perf_counter()
-                    r.render_slice(t, c, method="spatial"); be.queue.finish()
-                    e2e.append(time.perf_counter() - t0)
-                kt = sorted((ev.profile.end - ev.profile.start) * 1e-9 for ev in EVENTS)
-                k = kt[len(kt) // 2]
-                row = dict(variant=vname, layout=lay, set=sname, kernel_ms=1e3 * k, e2e_ms=1e3 * sorted(e2e)[2],
-                           plan_ms=1e3 * sorted(PLAN_T)[len(PLAN_T) // 2], kernel_frac=mads / k / peak, e2e_frac=mads / sorted(e2e)[2] / peak)
-            except Exception as exc:
-                row = dict(variant=vname, layout=lay, set=sname, error=repr(exc)[:300])
-            row['regs'] = reglog(); print(json.dumps(row), flush=True); rows.append(row)
-json.dump(rows, open(os.path.join(os.environ.get("OUT", "/tmp"), "probe.json"), "w"), indent=1)
 
-import cProfile, pstats
-be.tile = tiles.TileConfig(**LAYS[0]); VARIANT["src"] = None; ocl._PROGRAMS.clear()
-t = sets["wide"][0]
-r.render_slice(t, c, method="spatial")
-cProfile.run("for _ in range(5): r.render_slice(t, c, method='spatial')", "/tmp/h.out")
-pstats.Stats("/tmp/h.out").sort_stats("tottime").print_stats(14)
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import gpu  # noqa: E402
+from _common import machine, markdown, parser, write_results  # noqa: E402
+
+from gpulf import backends, design, fir, progress  # noqa: E402
+from gpulf.backends import opencl, tiles  # noqa: E402
+from gpulf.ops import Renderer  # noqa: E402
+
+EDITS = {
+    "no-loads": [("? LOAD(x, xrow + f) : 0.0f;", "? (float)f : 0.0f;")],
+    "no-mac": [("a = fma(w.y, win[q + 1], a);", ""), ("a = fma(w.z, win[q + 2], a);", ""),
+               ("a = fma(w.w, win[q + 3], a);", "")],
+}
+LAYOUTS = [dict(tu=40, tv=16, q=5, r=1, hu=16, hv=16, qb=8), dict(tu=56, tv=32, q=7, r=1, hu=16, hv=16, qb=8),
+           dict(tu=80, tv=16, q=5, r=1, hu=16, hv=16, qb=8), dict(tu=56, tv=16, q=7, r=1, hu=16, hv=16, qb=8)]
+
+
+_PLAIN_SOURCE = opencl._source
+_PLAIN_PROGRAM = opencl.program
+
+
+def edited_source(variant: str, old: str | None):
+    """``opencl._source`` with the variant's edits applied to tiled.cl."""
+
+    def source(name: str) -> str:
+        s = _PLAIN_SOURCE(name)
+        if name != "tiled.cl" or variant == "new":
+            return s
+        if variant == "old":
+            return s[: s.index("/* Tiled gather")] + old
+        for a, b in EDITS[variant]:
+            if a not in s:
+                raise SystemExit(f"variant {variant}: kernels/tiled.cl no longer holds {a!r}")
+            s = s.replace(a, b)
+        return s
+
+    return source
+
+
+def registers(be) -> str:
+    """Registers and spills of the last tiled program built (the NVIDIA compiler's log)."""
+    logs = []
+    for (_, name, _), (prg, _) in list(opencl._PROGRAMS.items()):
+        try:
+            logs.append(prg.get_build_info(be.cl_device, opencl.cl.program_build_info.LOG))
+        except Exception:  # a device without build logs
+            pass
+    found = re.findall(r"Used (\d+) registers", " ".join(logs))
+    return found[-1] if found else "-"
+
+
+def main() -> None:
+    ap = parser(__doc__)
+    ap.add_argument("--old", help="an earlier kernels/tiled.cl to time beside the current one")
+    ap.add_argument("--reps", type=int, default=5)
+    ap.add_argument("--name", default="")
+    ap.add_argument("--quick", action="store_true", help="a 9x9x32x32x3 check on any OpenCL device")
+    args = ap.parse_args()
+    progress.set_quiet(True)
+    old = Path(args.old).read_text() if args.old else None
+    lf = gpu.scene_lf(9, 32, 1) if args.quick else gpu.scene_lf(17, 128, 8)
+    nt, ns, nv, nu, nc = lf.shape
+    c = (nt // 2, ns // 2)
+    be = backends.get("opencl")
+    be.tiled = True
+    peak = gpu.gpu_peak().get("peak_fma_per_s")
+    sets = {}
+    for name, n in (("narrow", 100), ("wide", 2000)) if args.quick else (("narrow", 2000), ("wide", 40000)):
+        spec = dict(gpu.PASSBANDS[name])
+        pb = design.passband(spec.pop("kind"), **spec)
+        K = fir.kernel_support(pb, (nt, ns))
+        kernel, _ = fir.design_kernel(pb, K, dtype=np.float64)
+        t = fir.Taps.from_kernel(kernel, tuple(k // 2 for k in K)).keep(count=n)
+        sets[name] = (t, gpu.in_view(t, c, (nt, ns)) * nv * nu * nc)
+    r = Renderer(lf, backend=be)
+    nvidia = "NVIDIA" in be.label
+    rows = []
+    for variant in ["new", *(["old"] if old else []), *EDITS]:
+        opencl._source = edited_source(variant, old)
+        opencl.program = (lambda ctx, f, d, extra=(): _PLAIN_PROGRAM(ctx, f, d, (*extra, "-cl-nv-verbose"))) \
+            if nvidia else _PLAIN_PROGRAM
+        for lay in (LAYOUTS if variant in ("new", "old") else LAYOUTS[:2])[: 1 if args.quick else None]:
+            opencl._PROGRAMS.clear()
+            be.tile = tiles.TileConfig(**lay)
+            for setname, (t, mads) in sets.items():
+                r.render_slice(t, c, method="spatial")  # the build
+                be.profile, be.kernel_seconds, walls = True, [], []
+                for _ in range(args.reps):
+                    t0 = time.perf_counter()
+                    r.render_slice(t, c, method="spatial")
+                    walls.append(time.perf_counter() - t0)
+                be.profile = False
+                k, w = statistics.median(be.kernel_seconds), statistics.median(walls)
+                row = {"variant": variant, "layout": f"{lay['tu']}x{lay['tv']}, {lay['q']}x{lay['r']}", "set": setname,
+                       "taps": len(t), "kernel_ms": 1e3 * k, "render_ms": 1e3 * w, "registers": registers(be)}
+                if peak:
+                    row["kernel_fraction_of_fp32_peak"], row["render_fraction_of_fp32_peak"] = mads / k / peak, mads / w / peak
+                print(row, flush=True)
+                rows.append(row)
+    opencl._source, opencl.program = _PLAIN_SOURCE, _PLAIN_PROGRAM
+    cols = ["variant", "layout", "set", "taps", "kernel_ms", "render_ms", "kernel_fraction_of_fp32_peak",
+            "render_fraction_of_fp32_peak", "registers"]
+    fmt = {"kernel_ms": ".2f", "render_ms": ".2f", "kernel_fraction_of_fp32_peak": ".3f",
+           "render_fraction_of_fp32_peak": ".3f"}
+    table = f"tiled kernel variants on {be.label}\n\n" + markdown(rows, cols, fmt)
+    print(table)
+    write_results("tiled-variants" + (f"-{args.name}" if args.name else ""), rows,
+                  {"machine": machine(), "device": be.label, "peak": peak, "args": vars(args)}, table)
+
+
+if __name__ == "__main__":
+    main()
