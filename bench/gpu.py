@@ -14,7 +14,8 @@ GPU, Warp on cuda:0; without a GPU the same code runs on the CPU devices, for ch
 2. the slice over kept tap counts: time, PSNR and max error against the exact view
    (float64 slice FFT), and the smallest count from which every larger one reaches 40 dB;
 3. half-precision storage of the light field and half-precision taps at that count;
-4. the full 4D spatial convolution by the tiled kernel at that count (PSNR on three views);
+4. the full 4D spatial convolution by the tiled kernel at that count (PSNR on three views), with
+   one, two and three output views per work-group (``vb``);
 
 and on the GPU the exact slice by 2D FFTs on cupy (:mod:`gpulf.slice_fft`): the first view
 (every view's spectra) and each further view. Baseline of every speed ratio: the full 4D
@@ -56,7 +57,7 @@ PASSBANDS = {
 }
 #: Tiled layouts swept (columns x rows per work-group, per work-item, halo, quads per block).
 LAYOUTS = [dict(tu=tu, tv=tv, q=q, r=r, hu=h, hv=h, qb=qb) for tu, tv, q, r, h, qb in [
-    (56, 16, 7, 1, 16, 8), (80, 16, 5, 1, 16, 8), (56, 32, 7, 1, 16, 8), (40, 16, 5, 1, 16, 8),
+    (40, 16, 5, 1, 16, 8), (56, 16, 7, 1, 16, 8), (80, 16, 5, 1, 16, 8), (56, 32, 7, 1, 16, 8),
     (40, 32, 5, 1, 16, 8), (56, 16, 7, 1, 16, 16), (80, 16, 5, 2, 16, 8), (96, 16, 3, 2, 16, 8),
     (80, 8, 5, 1, 16, 8), (56, 16, 7, 1, 12, 8), (84, 16, 7, 2, 12, 8), (80, 16, 5, 2, 16, 2),
 ]]
@@ -251,16 +252,24 @@ def bench_backend(name: str, lf: np.ndarray, sets: dict, exact: dict, base: dict
             tm = timeit(lambda: rr.render_slice(tt, c, method="spatial"), reps=args.reps)
             res["precision"].append(row("precision", setname, tt, tm["median_s"], variant=label,
                                         psnr_exact=metrics.psnr(img, ex)))
-        # the full 4D output
+        # the full 4D output, one and several output views per work-group (vb: each staged
+        # source tile serves vb adjacent output views)
         views = [(0, 0), c, (nt - 1, ns // 3)]
-        y = r.convolve(t, clamp=False)
-        tm = timeit(lambda: r.convolve(t), reps=max(1, args.reps // 3), warmup=0)
-        full = {"kind": "full", "set": setname, "taps": len(t), "median_s": tm["median_s"],
-                "speedup_vs_cufft": base[setname]["median_s"] / tm["median_s"] if base else None,
-                "psnr_exact_views": {str(v): metrics.psnr(y[v], exact_views[setname][v]) for v in views
-                                     if v in exact_views[setname]}}
-        res["full"].append(full)
-        del y
+        for vb in (1, 2, 3):
+            be.tile = tiles.TileConfig(**{**layout, "vb": vb})
+            try:
+                y = r.convolve(t, clamp=False)
+                tm = timeit(lambda: r.convolve(t), reps=max(1, args.reps // 3), warmup=0)
+            except Exception as exc:  # a layout the device cannot hold must not end the run
+                res["full"].append({"kind": "full", "set": setname, "vb": vb, "error": str(exc)})
+                continue
+            full = {"kind": "full", "set": setname, "vb": vb, "taps": len(t), "median_s": tm["median_s"],
+                    "speedup_vs_cufft": base[setname]["median_s"] / tm["median_s"] if base else None,
+                    "psnr_exact_views": {str(v): metrics.psnr(y[v], exact_views[setname][v]) for v in views
+                                         if v in exact_views[setname]}}
+            res["full"].append(full)
+            del y
+        be.tile = tiles.TileConfig(**layout)
         clock.log(f"{name} {setname}: slice, precision and full done")
         dump(args, {"partial": res})
     return res
@@ -407,7 +416,8 @@ def summarise(res: dict) -> str:
         lines.append(markdown(b["precision"], ["set", "variant", "taps", "median_s", "psnr_exact", "speedup_vs_cufft"],
                               f3))
         lines.append("\nfull 4D by the tiled kernel:\n")
-        lines.append(markdown(b["full"], ["set", "taps", "median_s", "speedup_vs_cufft", "psnr_exact_views"],
+        lines.append(markdown(b["full"], ["set", "vb", "taps", "median_s", "speedup_vs_cufft", "psnr_exact_views",
+                                          "error"],
                               {"median_s": ".3f", "speedup_vs_cufft": ".3f"}))
     return "\n".join(lines)
 
