@@ -33,8 +33,13 @@ estimated from the noisy light field: no ground truth) and applied by :func:`gpu
 Metrics: PSNR (peak 1) over all views and of the centre view. Times are wall seconds on this
 machine: ``tune`` the whole tune.auto call, ``filter`` one gpulf.filter call, ``bm3d`` per view.
 
+BM3D costs minutes per light field and does not depend on the tuner: ``--bm3d-from JSON`` takes
+its rows (PSNR and time) from an earlier result file of the same seed, crop and BM3D views,
+refused unless the tuner's noise estimate, which BM3D is given, is the one that run used.
+
 Writes ``bench/results/real_data-<machine>.csv``, ``.json`` and ``.md`` (printed too;
-``-quick``/``-partial`` appended for small runs) and one contact sheet per light field at 14 dB,
+``-quick``/``-partial`` appended for small runs, ``-<name>`` instead of ``-partial`` with
+``--name``) and one contact sheet per light field at 14 dB,
 ``real_data-<machine>-<light field>.png``: reference, input, the filters' centre views.
 """
 
@@ -164,7 +169,9 @@ def run_case(case: Case, level: float, args) -> tuple[list[dict], dict]:
     rows, images = [], {"reference": metrics.central_view(ref), "input": metrics.central_view(noisy)}
     est_sigma = None
     for name in args.filters:
-        if name == "bm3d":
+        if name == "bm3d" and args.bm3d_from is not None:
+            rows.append(_reused_bm3d(args.bm3d_from, base, est_sigma))
+        elif name == "bm3d":
             res = bm3d_per_view(noisy, ref, est_sigma if est_sigma is not None else tune.estimate_sigma(noisy),
                                 args.bm3d_views)
             if "skipped" in res:
@@ -193,6 +200,25 @@ def run_case(case: Case, level: float, args) -> tuple[list[dict], dict]:
               f"(input {base['input']['psnr']:5.2f})  {r['time_s']:6.2f} s  "
               f"{json.dumps(r.get('params'), default=str)} {r.get('on_bound') or ''}", flush=True)
     return rows, images
+
+
+def _reused_bm3d(source: tuple[Path, dict], base: dict, est_sigma: float | None) -> dict:
+    """The BM3D row of an earlier result file for the same light field, level and shape.
+
+    BM3D depends only on the noisy input (same seed and crop, checked in :func:`main`) and on
+    the noise level the tuner estimated, which the search does not change: that level must be
+    the earlier one (to 1e-9) or the row is refused."""
+    path, old = source
+    r = _get(old["rows"], light_field=base["light_field"], level=base["level"], filter="bm3d")
+    if r is None or r["shape"] != base["shape"]:
+        raise SystemExit(f"real_data: {path} has no BM3D row for {base['light_field']} at {base['level']:g} dB "
+                         f"of shape {base['shape']}")
+    used = r["params"]["sigma"]
+    if est_sigma is None or abs(used - est_sigma) > 1e-9:
+        raise SystemExit(f"real_data: {path} ran BM3D on {base['light_field']} at {base['level']:g} dB with sigma "
+                         f"{used}, this run estimates {est_sigma} (list bm3d after a linear filter)")
+    return {**base, "filter": "bm3d", "psnr": r["psnr"], "psnr_cv": r["psnr_cv"], "time_s": r["time_s"],
+            "bm3d_views": r["bm3d_views"], "params": r["params"], "reused_from": path.name}
 
 
 def _sheet(images: dict, rows: list[dict]):
@@ -231,7 +257,9 @@ def markdown(rows: list[dict], meta: dict) -> str:
         "PSNR (dB) over all views / of the centre view against the noise-free light field. Every linear "
         "filter tuned by gpulf.tune.auto (SURE, noise and slopes estimated: no ground truth) and applied by "
         "gpulf.filter (boundary slope, clamped). BM3D: per view, with the estimated sigma"
-        + (f", on {meta['bm3d_views']} views" if meta["bm3d_views"] != "all" else "") + ". **Bold**: the best "
+        + (f", on {meta['bm3d_views']} views" if meta["bm3d_views"] != "all" else "")
+        + (f" (not rerun: its rows and times are those of {meta['bm3d_from']}, the same noisy input and noise "
+           "estimate)" if meta.get("bm3d_from") else "") + ". **Bold**: the best "
         "linear filter; margin: hyperfan minus the 4D Gaussian, all views / centre.",
         "",
         "| light field | input | " + " | ".join(filters) + " | margin over gaussian |",
@@ -291,20 +319,33 @@ def main(argv=None) -> int:
     ap.add_argument("--filters", nargs="+", default=list(FILTERS), choices=FILTERS)
     ap.add_argument("--bm3d-views", default="subset", choices=("subset", "all"),
                     help="BM3D on every other view in t and s (and the corners, the centre), or on all views")
+    ap.add_argument("--bm3d-from", default=None, metavar="JSON",
+                    help="take the BM3D rows from an earlier result file of the same seed, crop and BM3D views "
+                         "instead of running BM3D (it does not depend on the tuner; minutes per light field)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the noise")
     ap.add_argument("--refine-evaluations", type=int, default=None,
                     help="tune.auto's budget on the applied filter (default: its own, 24)")
     ap.add_argument("--machine", default=None, help="name in the result files (default: CPU model and cores)")
+    ap.add_argument("--name", default=None, help="suffix of the result files (default: -partial for a subset)")
     ap.add_argument("--results", default=str(ROOT / "bench" / "results"))
     args = ap.parse_args(argv)
     if args.quick:
         args.crop, args.synthetic_size, args.levels = 48, 32, [14.0]
+    if args.bm3d_from is not None:
+        path = Path(args.bm3d_from)
+        old = json.loads(path.read_text())
+        same = {k: (old["meta"].get(k), v) for k, v in (("seed", args.seed), ("crop", args.crop),
+                                                          ("bm3d_views", args.bm3d_views))}
+        if any(a != b for a, b in same.values()):
+            ap.error(f"--bm3d-from {path}: its (seed, crop, BM3D views) {same} differ from this run's")
+        args.bm3d_from = (path, old)
     data = Path(args.data)
     source = provenance()
     info = machine()
     partial = (set(args.light_fields) != set(NAMES) or set(args.levels) != set(LEVELS)
                or set(args.filters) != set(FILTERS)) and not args.quick
-    name = (args.machine or machine_slug(info)) + ("-quick" if args.quick else "") + ("-partial" if partial else "")
+    suffix = f"-{args.name}" if args.name else ("-partial" if partial else "")
+    name = (args.machine or machine_slug(info)) + ("-quick" if args.quick else "") + suffix
     out = Path(args.results)
     out.mkdir(parents=True, exist_ok=True)
     rows, inputs = [], {}
@@ -320,7 +361,8 @@ def main(argv=None) -> int:
     meta = {"machine": info, "mode": "quick" if args.quick else "full", "date": time.strftime("%Y-%m-%d %H:%M:%S"),
             "provenance": source, "seed": args.seed, "inputs": inputs, "total_s": time.perf_counter() - t_all,
             "load_start": load_start, "load_end": [round(x, 2) for x in os.getloadavg()],
-            "bm3d_views": args.bm3d_views, "crop": args.crop, "refine_evaluations": args.refine_evaluations}
+            "bm3d_views": args.bm3d_views, "crop": args.crop, "refine_evaluations": args.refine_evaluations,
+            "bm3d_from": None if args.bm3d_from is None else args.bm3d_from[0].name}
     stem = out / f"real_data-{name}"
     flat = [{k: v for k, v in r.items() if k != "input"} | {"input_psnr": r["input"]["psnr"],
                                                               "input_psnr_cv": r["input"]["psnr_cv"]} for r in rows]

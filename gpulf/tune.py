@@ -1160,14 +1160,18 @@ def _pattern(score: Callable[[list[np.ndarray]], np.ndarray], space: _Space, q0:
              max_evals: int) -> tuple[np.ndarray, float]:
     """Hooke-Jeeves pattern search, one candidate per evaluation (each applied evaluation is a
     whole filter): exploratory moves take each coordinate's first improving step (and a fan's
-    two slopes together), then the pattern move repeats the whole improvement, doubling while
-    it keeps improving; steps halve when nothing improves.
+    two slopes together), then the pattern move repeats the whole improvement while it keeps
+    improving; steps halve when nothing improves. The point returned is the best one scored,
+    wherever the budget ends (in an exploration or after a pattern move).
 
-    The reduced spectrum's optimum can lie several grid steps from the applied one (its
-    circular objective samples ``H`` at the light field's own angular size, the applied
-    filter at ``2N - 1``): on a 10x10 Lytro capture the applied optimum's bandwidths were 2x
-    to 4x narrower. A compass search pays ``2 d + 2`` evaluations per step on such a path;
-    this pays about one per improving step."""
+    The reduced spectrum's optimum can lie several grid steps from the applied one: it scores
+    the circular filter, which wraps each view's spatial borders onto each other and the edge
+    views onto the opposite edge, and on 48x48 crops those wrap-around errors outweigh the
+    applied filter's whole error (not the sampling of ``H``: the applied kernel, designed at
+    ``2N - 1`` views and wrapped onto ``N``, scores within 0.8 % of ``H`` sampled at ``N``).
+    On a 10x10 Lytro capture the applied optimum's bandwidths were 2x to 4x narrower. A
+    compass search pays ``2 d + 2`` evaluations per step on such a path; this pays about one
+    per improving step."""
     q, f = q0.copy(), f0
     steps = space.steps.copy()
     evals = 0
@@ -1202,10 +1206,10 @@ def _pattern(score: Callable[[list[np.ndarray]], np.ndarray], space: _Space, q0:
         if fn >= f:
             steps /= 2.0
             continue
-        while evals < max_evals:  # pattern moves along the improvement, doubled while they pay
+        while True:  # pattern moves along the improvement, repeated while they pay
             jump = np.clip(qn + (qn - q), space.lower, space.upper)
-            q, f = qn, fn
-            if np.array_equal(jump, qn) or not space.valid(jump):
+            q, f = qn, fn  # before any budget check: the best point found is the one returned
+            if evals >= max_evals or np.array_equal(jump, qn) or not space.valid(jump):
                 break
             fj = trial(jump)
             if fj >= fn:

@@ -410,3 +410,26 @@ def _half_steps(space):
     from dataclasses import replace
 
     return replace(space, steps=space.steps / 2)
+
+
+def test_pattern_search_returns_the_best_point_it_evaluated():
+    """Whatever evaluation the budget ends on (in an exploration, after a pattern move), the
+    result is the best candidate scored: the minimum over a record of every evaluation."""
+    space = tune._space("hyperfan", (0.2, 0.75), (0.002, 0.32), 4.0, (0.02, 0.64), tune.MIN_FAN)
+    start = np.array([0.24, 0.40, math.log(0.13), math.log(0.058), math.log(0.23)])
+    target = np.array([0.52, 0.63, math.log(0.032), math.log(0.049), math.log(0.27)])
+    bowl = _bowl(space, target, np.array([0.05, 0.05, 0.3, 0.3, 0.3]))
+    for budget in range(1, 40):
+        seen = []
+
+        def score(qs):
+            vals = bowl(qs)
+            seen.extend(zip(vals, (np.array(q) for q in qs)))
+            return vals
+
+        f0 = float(bowl([start])[0])
+        q, f = tune._pattern(score, space, start, f0, budget)
+        assert len(seen) <= budget
+        best = min([f0] + [v for v, _ in seen])
+        assert f == best, budget
+        assert float(bowl([q])[0]) == f
