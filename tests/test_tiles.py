@@ -238,3 +238,11 @@ def test_profile_records_each_tiled_launch(tiled):
     assert len(tiled.kernel_seconds) == 1 and 0 < tiled.kernel_seconds[0] < 60
     gpulf.render_slice(lf, taps, (1, 1), backend=tiled)  # profiling off: nothing recorded
     assert len(tiled.kernel_seconds) == 1
+
+
+def test_device_copies_of_a_plan_are_made_once(tiled):
+    taps = fir.design(HF, views=(3, 3)).keep(fraction=0.1)
+    plan = tiles.plan(taps.offsets, taps.weights, [(4, 5)], (3, 3), LAYOUTS[0], True)
+    copies = tiled.plan_copies(plan)
+    assert tiled.plan_copies(plan) is copies and len(copies["chunks"]) == len(plan.chunks)
+    assert tiled.plan_copies(tiles.plan(taps.offsets, taps.weights, [(3, 4)], (3, 3), LAYOUTS[0], True)) is not copies

@@ -54,6 +54,7 @@ backend sums in float64 and rounds once, well inside it.
 
 from __future__ import annotations
 
+import weakref
 from abc import ABC, abstractmethod
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -276,6 +277,28 @@ class KernelBackend(Backend):
         #: share of a render).
         self.profile = False
         self.kernel_seconds: list[float] = []
+        #: Device copies of the arrays of each tiled plan used (:meth:`plan_copies`).
+        self._plan_copies: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+    @abstractmethod
+    def plan_array(self, a: np.ndarray, kind: str) -> Any:
+        """A read-only device copy of one array of a tiled plan; ``kind`` names its element
+        type: ``"int"``, ``"int2"``, ``"int4"``, ``"float"`` or ``"float4"``."""
+
+    def plan_copies(self, plan: tiles.TiledPlan) -> dict:
+        """Device copies of a tiled plan's arrays (:meth:`plan_array`), made at the plan's
+        first use on this backend and kept while the plan lives (:func:`tiles.plan` returns
+        the same plan for the same taps): ``groups``, ``rows``, ``starts``, ``quads``,
+        ``weights``, ``tables``, and ``chunks``: per chunk ``(sets, boxes, table offsets)``."""
+        if plan not in self._plan_copies:
+            p, c = plan.pack, self.plan_array
+            self._plan_copies[plan] = {
+                "groups": c(p.groups, "int4"), "rows": c(p.rows, "int"), "starts": c(p.starts, "int"),
+                "quads": c(p.quads, "int"), "weights": c(p.weights, "float4"), "tables": c(plan.tables, "float"),
+                "chunks": [(c(sets, "int2"), c(boxes, "int4"), c(toffs, "int"))
+                           for sets, boxes, toffs, _ in plan.chunks],
+            }
+        return self._plan_copies[plan]
 
     @abstractmethod
     def tiled_limits(self) -> tuple[int, int]:

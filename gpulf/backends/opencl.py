@@ -13,7 +13,6 @@ and :mod:`gpulf.backends.base` for the accumulation bound.
 from __future__ import annotations
 
 import threading
-import weakref
 from collections.abc import Iterator
 from typing import Any
 
@@ -124,8 +123,6 @@ class OpenCLBackend(KernelBackend):
         self.cl_device, self.context = cl_device, context
         # profiling costs a time stamp per command; the tiled kernels report their time from it
         self.queue = cl.CommandQueue(self.context, properties=cl.command_queue_properties.PROFILING_ENABLE)
-        #: Device copies of the arrays of each tiled plan used (plans are shared: tiles.plan).
-        self._plan_buffers: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
         self._cpu = bool(self.cl_device.type & cl.device_type.CPU)
         #: Output columns per work-item of the gather (:data:`LANES`): 8 on a CPU device,
         #: whose OpenCL compiler does not vectorise across work-items (on PoCL 1.7x faster
@@ -225,9 +222,11 @@ class OpenCLBackend(KernelBackend):
         _, kernels = program(self.context, "tiled.cl", defines, ("-cl-fp32-correctly-rounded-divide-sqrt",))
         kernel = kernels["convolve_tiled"]
         x_buf, w_buf = job.resident or self.upload(job.x, job.w, half=half)
-        bufs, table, per_chunk = self._tiled_buffers(tp)
+        d = self.plan_copies(tp)
+        bufs = [d["groups"], d["rows"], d["starts"], np.int32(len(tp.pack.rows)), d["quads"], d["weights"]]
+        table = d["tables"]
         gu, gv = tiles.launch_grid(nv, nu, cfg)
-        for (sets, _, _, slots), (sets_b, boxes_b, toffs_b) in zip(tp.chunks, per_chunk):
+        for (sets, _, _, slots), (sets_b, boxes_b, toffs_b) in zip(tp.chunks, d["chunks"]):
             z = len(sets)
             out = self._output(z * cfg.vb * nv * nu * nc * 4)
             wout = self._output(z * cfg.vb * nv * nu * 4)
@@ -249,22 +248,9 @@ class OpenCLBackend(KernelBackend):
                 cl.enqueue_copy(self.queue, hw, wout)
             yield tiles.in_view_order(host, hw, slots)
 
-    def _tiled_buffers(self, tp: tiles.TiledPlan) -> tuple[list, Any, list]:
-        """Device copies of a tiled plan's arrays, made at its first use on this backend:
-        the pack's (groups, rows, starts, count, quads, weights), the prefix tables, and
-        per chunk (sets, boxes, table offsets)."""
-        if tp not in self._plan_buffers:
-            flags = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
-
-            def const(a: np.ndarray) -> Any:
-                return cl.Buffer(self.context, flags, hostbuf=np.ascontiguousarray(a))
-
-            p = tp.pack
-            bufs = [const(p.groups.reshape(-1, 4)), const(p.rows), const(p.starts), np.int32(len(p.rows)),
-                    const(p.quads), const(p.weights)]
-            per_chunk = [(const(sets), const(boxes), const(toffs)) for sets, boxes, toffs, _ in tp.chunks]
-            self._plan_buffers[tp] = (bufs, const(tp.tables), per_chunk)
-        return self._plan_buffers[tp]
+    def plan_array(self, a: np.ndarray, kind: str) -> Any:
+        flags = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
+        return cl.Buffer(self.context, flags, hostbuf=np.ascontiguousarray(a))
 
     def shift_sums(self, job: ShiftJob) -> tuple[np.ndarray, np.ndarray]:
         nt, ns, nv, nu, nc = job.x.shape

@@ -23,7 +23,6 @@ import contextlib
 import functools
 import threading
 import time
-import weakref
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
@@ -400,8 +399,6 @@ class WarpBackend(KernelBackend):
 
     def __init__(self, device: Any, label: str):
         super().__init__(device, label, gpu=device != "cpu")
-        #: Device copies of the arrays of each tiled plan used (plans are shared: tiles.plan).
-        self._plan_arrays: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
     def _array(self, a: np.ndarray, dtype: Any = None) -> Any:
         """A device array of a host array (the host memory itself on the CPU device)."""
@@ -483,18 +480,9 @@ class WarpBackend(KernelBackend):
         res.margin, res.padded = m, (xp, wpd)
         return res.padded
 
-    def _tiled_arrays(self, plan: tiles.TiledPlan) -> tuple[list, Any, list]:
-        """Device copies of a tiled plan's arrays, made at its first use on this backend: the
-        pack's (groups, starts, quads, weights), the prefix tables, and per chunk (sets,
-        boxes, table offsets)."""
-        if plan not in self._plan_arrays:
-            p = plan.pack
-            small = [self._array(p.groups, wp.vec4i), self._array(p.starts, wp.int32),
-                     self._array(p.quads, wp.int32), self._array(p.weights, wp.vec4)]
-            per_chunk = [(self._array(sets, wp.vec2i), self._array(boxes, wp.vec4i), self._array(toffs, wp.int32))
-                         for sets, boxes, toffs, _ in plan.chunks]
-            self._plan_arrays[plan] = (small, self._array(plan.tables, wp.float32), per_chunk)
-        return self._plan_arrays[plan]
+    def plan_array(self, a: np.ndarray, kind: str) -> Any:
+        types = {"int": wp.int32, "int2": wp.vec2i, "int4": wp.vec4i, "float": wp.float32, "float4": wp.vec4}
+        return self._array(a, types[kind])
 
     @contextlib.contextmanager
     def _timed(self) -> Iterator[None]:
@@ -523,9 +511,10 @@ class WarpBackend(KernelBackend):
         need = max(0, -int(p.groups[:, 2].min()), -int(p.groups[:, 3].min()))
         xp, wpd = self._padded(res, need)
         kernel = _tiled_kernel(nc, job.w is not None, plan.host_weight, half, clamp, cfg)
-        small, table, per_chunk = self._tiled_arrays(plan)
+        d = self.plan_copies(plan)
+        small, table = [d["groups"], d["starts"], d["quads"], d["weights"]], d["tables"]
         gu, gv = tiles.launch_grid(nv, nu, cfg)
-        for (sets, _, _, slots), chunk_arrays in zip(plan.chunks, per_chunk):
+        for (sets, _, _, slots), chunk_arrays in zip(plan.chunks, d["chunks"]):
             zc = len(sets)
             out = wp.empty((zc * cfg.vb, nv, nu, nc), dtype=wp.float32, device=self.device)
             wout = wp.empty((zc * cfg.vb, nv, nu), dtype=wp.float32, device=self.device)
