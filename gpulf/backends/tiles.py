@@ -372,8 +372,8 @@ def plan(offsets: np.ndarray, weights: np.ndarray, chunks, grid: tuple[int, int]
     return made
 
 
-#: Plans kept for reuse (:func:`plan`): packing 40,000 taps takes about 15 ms on a CPU core,
-#: a third of a 17x17x1024x1024x3 slice's time on an H100 when done at every render.
+#: Plans kept for reuse (:func:`plan`): planning 40,000 taps took 15 ms on a core of a 2-core
+#: AMD EPYC, half the tiled kernel's 29 ms for that 17x17x1024x1024x3 slice on an NVIDIA H200.
 _PLANS_KEPT = 16
 _PLANS: OrderedDict[bytes, TiledPlan] = OrderedDict()
 _PLAN_LOCK = threading.Lock()
