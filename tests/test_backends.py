@@ -436,3 +436,16 @@ def test_blocked_accumulation_within_its_bound(be, block, monkeypatch):
                                     c=base.accumulation_c(block))[..., 0]
     err = np.abs(out - y)
     assert (err <= bound)[valid].all(), f"worst err/bound {(err / bound)[valid].max():.3g}"
+
+
+@pytest.mark.parametrize("name", sorted({b for b, _ in PAIRS}))
+def test_a_slice_and_its_weight_are_contiguous_arrays_of_their_own(name):
+    """One view (gpulf.backends.base.execute_gather): the gather kernels' weight comes out of
+    the raw sums' last channel, and is handed over as an array of its own, not a strided view
+    keeping the sums alive."""
+    be = backends.get(name)
+    lf = np.random.default_rng(11).random((3, 3, 8, 9, 2), dtype=np.float32)
+    taps = fir.design(design.passband("hyperfan", slope1=0, slope2=1, bw=0.1), views=(3, 3)).keep(fraction=0.1)
+    out, w = gpulf.render_slice(lf, taps, (1, 1), backend=be, clamp=False, return_weight=True)
+    for a in (out, w):
+        assert a.flags.c_contiguous and (a.base is None or a.base.nbytes == a.nbytes)

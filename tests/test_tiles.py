@@ -246,3 +246,4 @@ def test_device_copies_of_a_plan_are_made_once(tiled):
     copies = tiled.plan_copies(plan)
     assert tiled.plan_copies(plan) is copies and len(copies["chunks"]) == len(plan.chunks)
     assert tiled.plan_copies(tiles.plan(taps.offsets, taps.weights, [(3, 4)], (3, 3), LAYOUTS[0], True)) is not copies
+

@@ -587,9 +587,10 @@ def execute_gather(
                                        half=job.storage == "half")
     else:
         results = (normalise(acc, wacc, clamp, min_weight) for acc, wacc in backend.gather(job))
-    if len(job.chunks) == 1:  # one chunk (a slice): its arrays are the output, not copied again
-        o, wo = next(iter(results))
-        return o.astype(job.x.dtype, copy=False), None if wo is None else wo.astype(job.x.dtype, copy=False)
+    if len(job.chunks) == 1:  # one chunk (a slice): its arrays are the output, copied only if
+        o, wo = next(iter(results))  # strided (a weight read out of the raw sums) or of another dtype
+        return (np.ascontiguousarray(o, dtype=job.x.dtype),
+                None if wo is None else np.ascontiguousarray(wo, dtype=job.x.dtype))
     results = progress(results, total=len(job.chunks), desc=desc or "views", unit="chunk")
     out = np.zeros((hi - lo, nv, nu, nc), dtype=job.x.dtype)
     wout = np.zeros((hi - lo, nv, nu), dtype=job.x.dtype) if return_weight else None
