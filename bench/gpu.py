@@ -57,9 +57,10 @@ PASSBANDS = {
 }
 #: Tiled layouts swept (columns x rows per work-group, per work-item, halo, quads per block).
 LAYOUTS = [dict(tu=tu, tv=tv, q=q, r=r, hu=h, hv=h, qb=qb) for tu, tv, q, r, h, qb in [
-    (40, 16, 5, 1, 16, 8), (56, 16, 7, 1, 16, 8), (80, 16, 5, 1, 16, 8), (56, 32, 7, 1, 16, 8),
-    (40, 32, 5, 1, 16, 8), (56, 16, 7, 1, 16, 16), (80, 16, 5, 2, 16, 8), (96, 16, 3, 2, 16, 8),
-    (80, 8, 5, 1, 16, 8), (56, 16, 7, 1, 12, 8), (84, 16, 7, 2, 12, 8), (80, 16, 5, 2, 16, 2),
+    (40, 16, 5, 1, 16, 8), (40, 32, 5, 2, 16, 8), (56, 16, 7, 1, 16, 8), (24, 32, 3, 2, 16, 8),
+    (80, 16, 5, 1, 16, 8), (56, 32, 7, 1, 16, 8), (40, 32, 5, 1, 16, 8), (56, 16, 7, 1, 16, 16),
+    (80, 16, 5, 2, 16, 8), (96, 16, 3, 2, 16, 8), (80, 8, 5, 1, 16, 8), (56, 16, 7, 1, 12, 8),
+    (84, 16, 7, 2, 12, 8), (80, 16, 5, 2, 16, 2),
 ]]
 #: Warp compiles each layout with NVRTC: fewer of them.
 WARP_LAYOUTS = 4
@@ -166,7 +167,8 @@ def in_view(t: fir.Taps, view, grid) -> int:
                 & (o[:, 1] + view[1] >= 0) & (o[:, 1] + view[1] < grid[1])).sum())
 
 
-def bench_backend(name: str, lf: np.ndarray, sets: dict, exact: dict, base: dict, peak: dict, args, clock) -> dict:
+def bench_backend(name: str, lf: np.ndarray, sets: dict, exact: dict, base: dict, peak: dict, args, clock,
+                  run_state: dict) -> dict:
     be = backends.get(name, "cuda" if name == "warp" and peak else None)
     nt, ns, nv, nu, nc = lf.shape
     c = ((nt - 1) // 2, (ns - 1) // 2)
@@ -271,7 +273,7 @@ def bench_backend(name: str, lf: np.ndarray, sets: dict, exact: dict, base: dict
             del y
         be.tile = tiles.TileConfig(**layout)
         clock.log(f"{name} {setname}: slice, precision and full done")
-        dump(args, {"partial": res})
+        dump(args, {**run_state, "kernels": [*run_state.get("kernels", []), {**res, "partial": True}]})
     return res
 
 
@@ -369,14 +371,17 @@ def run(args) -> None:
         del fast
     clock.log("slice fft done")
     dump(args, res)
-    res["kernels"] = []
+    done: list = []
     for name in [b for b in args.backends.split(",") if b not in ("", "none")]:  # none: the FFT rows only
         try:
-            res["kernels"].append(bench_backend(name, lf, sets, exact, res["baseline"], peak, args, clock))
+            # what is done so far is dumped with the run's other rows as each passband ends
+            done.append(bench_backend(name, lf, sets, exact, res["baseline"], peak, args, clock,
+                                      {**res, "kernels": done}))
         except Exception as exc:
             traceback.print_exc()
-            res["kernels"].append({"backend": name, "error": f"{type(exc).__name__}: {exc}"})
+            done.append({"backend": name, "error": f"{type(exc).__name__}: {exc}"})
         clock.log(f"{name} done")
+    res["kernels"] = done
     res["clock"] = clock.summary()
     text = summarise(res)
     print(text)

@@ -1,8 +1,8 @@
 """What the tiled kernels cost a CUDA GPU per work-item, without a GPU: registers, stack and
 local memory of each layout, from NVIDIA's own compilers.
 
-- OpenCL: ``kernels/tiled.cl`` is compiled by ``nvcc -arch=sm_90`` through a small
-  translation header (OpenCL's address spaces and work-item functions as CUDA's), the way
+- OpenCL: ``kernels/tiled.cl`` is compiled by ``nvcc -arch=sm_90`` as CUDA C
+  (``bench/tiled_cuda.py``: OpenCL's address spaces and work-item functions as CUDA's), the way
   NVIDIA's OpenCL compiler lowers it to the same PTX back end; ``ptxas -v`` reports.
 - Warp: the tiled kernel is compiled ahead of time for sm_90 by Warp's own NVRTC
   (``warp.compile_aot_module``, no driver needed) and its PTX assembled by ``ptxas -v``.
@@ -30,23 +30,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from _common import machine, markdown, parser, write_results  # noqa: E402
 
-from gpulf.backends import kernel_dir, tiles  # noqa: E402
+from tiled_cuda import cuda_source  # noqa: E402
 
-#: OpenCL C as CUDA C++, for the compiler's resource report only.
-PRELUDE = r"""
-#define __kernel extern "C" __global__
-#define __global
-#define __local
-#define restrict __restrict__
-#define get_local_id(d) ((int)threadIdx.x)
-#define get_group_id(d) ((int)((d) == 0 ? blockIdx.x : (d) == 1 ? blockIdx.y : blockIdx.z))
-#define barrier(x) __syncthreads()
-#define CLK_LOCAL_MEM_FENCE 0
-typedef unsigned int uint;
-template <typename T> __device__ inline T clamp(T x, T a, T b) { return x < a ? a : (x > b ? b : x); }
-__device__ inline void kahan_add(float *s, float *c, const float x)
-{ const float y = x - *c; const float t = *s + y; *c = (t - *s) - y; *s = t; }
-"""
+from gpulf.backends import kernel_dir, tiles  # noqa: E402
+from gpulf.backends.opencl import OpenCLBackend, tiled_defines  # noqa: E402
+from gpulf.backends.warp import WarpBackend  # noqa: E402
+
+BACKENDS = {"opencl": OpenCLBackend, "warp": WarpBackend}
+
 LAYOUTS = [dict(tu=80, tv=16, q=5, r=2), dict(tu=80, tv=16, q=5, r=1), dict(tu=56, tv=16, q=7, r=1),
            dict(tu=56, tv=16, q=7, r=2), dict(tu=96, tv=16, q=3, r=2), dict(tu=84, tv=16, q=7, r=2, hu=12, hv=12)]
 
@@ -69,13 +60,10 @@ def occupancy(threads: int, registers: int, local: int) -> int:
 
 
 def opencl(cfg: tiles.TileConfig, weighted: bool, work: Path) -> dict:
-    src = (kernel_dir() / "tiled.cl").read_text()
-    src = src.replace("__local float tile[NP * PLANE];", "__shared__ float tile[NP * PLANE];")
-    src = src.replace("__attribute__((reqd_work_group_size(NTH, 1, 1)))", "__launch_bounds__(NTH)")
-    defs = dict(NC=3, HAS_WEIGHT=int(weighted), HOST_WEIGHT=int(not weighted), HALF=0, CLAMP=1, TU=cfg.tu, TV=cfg.tv,
-                Q=cfg.q, R=cfg.r, HU=cfg.hu, HV=cfg.hv, RP=cfg.pitch, QB=cfg.qb, VB=cfg.vb)
+    defs = tiled_defines(cfg, 3, has_weight=weighted, host_weight=not weighted, clamp=True)
     cu = work / "tiled.cu"
-    cu.write_text(PRELUDE + "".join(f"#define {k} {v}\n" for k, v in defs.items()) + src)
+    cu.write_text("".join(f"#define {k} {int(v)}\n" for k, v in defs.items())
+                  + cuda_source((kernel_dir() / "tiled.cl").read_text()))
     out = subprocess.run(["nvcc", "-arch=sm_90", "-fmad=false", "--ptxas-options=-v", "-c", str(cu), "-o",
                           str(work / "tiled.o")], capture_output=True, text=True)
     return _report(out.stdout + out.stderr)
@@ -117,12 +105,11 @@ def main() -> None:
             for weighted in (False, True):
                 for name, fn in (("opencl", opencl), ("warp", warp)):
                     rep = fn(cfg, weighted, work)
-                    local = (cfg.local_bytes(3 + int(weighted)) if name == "opencl"
-                             else 4 * cfg.rows * tiles.row_pitch(cfg.tu + cfg.hu, cfg.tu // cfg.q, cfg.q * 3, cfg.r * 3)
-                             * (3 + int(weighted)))
+                    # each backend's own count (it needs no device: called on the class)
+                    local = BACKENDS[name].tiled_bytes(None, cfg, 3, weighted, not weighted)
                     row = {"kernel": name, "layout": f"{cfg.tu}x{cfg.tv} q{cfg.q} r{cfg.r} h{cfg.hu}",
                            "weights": "map" if weighted else "table", "threads": cfg.threads, "local_bytes": local,
-                           "loads_per_quad_row": cfg.q + 3, "fma_per_quad_row": 4 * cfg.q, **rep}
+                           "loads_per_quad_row": cfg.q + 3, "fma_per_quad_row": 4 * cfg.q, **rep}  # a full quad
                     if "registers" in rep:
                         row["resident_threads_per_sm"] = occupancy(cfg.threads, rep["registers"], local)
                     rows.append(row)

@@ -8,7 +8,10 @@ the fraction of the card's FP32 peak of each, and the registers the NVIDIA compi
 The variants are textual edits of ``kernels/tiled.cl`` made here, for diagnosis only (their
 output is wrong): ``no-loads`` stages constants instead of reading the light field (what the
 staging's memory latency costs), ``no-mac`` drops three of each quad's four multiply-adds
-(what the arithmetic costs). ``--old FILE`` adds a whole earlier kernel source as ``old``.
+(what the arithmetic costs), ``one-lds`` loads one staged sample per window instead of
+``Q + n - 1`` (what the local-memory loads cost), ``no-desc`` applies the group's first quad
+throughout (what reading each quad's offset and weights costs). ``--old FILE`` adds a whole earlier kernel source as ``old`` (one that reads the
+quads as packed, ``dv << 16 | du``: the kernel of commit 1397a89 and before).
 Run on the GPU machine from the repository root:
 
     python bench/tiled_variants.py --old old_tiled.cl
@@ -41,12 +44,15 @@ from gpulf.backends import opencl, tiles  # noqa: E402
 from gpulf.ops import Renderer  # noqa: E402
 
 EDITS = {
-    "no-loads": [("? LOAD(x, xrow + f) : 0.0f;", "? (float)f : 0.0f;")],
-    "no-mac": [("a = fma(w.y, win[q + 1], a);", ""), ("a = fma(w.z, win[q + 2], a);", ""),
-               ("a = fma(w.w, win[q + 3], a);", "")],
+    "no-loads": [("? LOAD(xr, TW * k) : 0.0f;", "? (float)k : 0.0f;")],
+    "no-mac": [(f"if (n > {k})\n                    a = fma(w.{c}, win[q + {k}], a);", "") for k, c in ((1, "y"), (2, "z"), (3, "w"))],
+    "width-4": [("switch (qo & 3) {", "switch (3) {")],
+    "unroll-4": [("#pragma unroll 2 /* two rows' loads in flight */", "#pragma unroll 4")],
+    "one-lds": [("win[k] = row[k];", "win[k] = k ? win[0] + (float)k : row[0];")],
+    "no-desc": [("qo_next = lq[qi + 1];\n                w_next = lw[qi + 1];", "")],
 }
-LAYOUTS = [dict(tu=40, tv=16, q=5, r=1, hu=16, hv=16, qb=8), dict(tu=56, tv=32, q=7, r=1, hu=16, hv=16, qb=8),
-           dict(tu=80, tv=16, q=5, r=1, hu=16, hv=16, qb=8), dict(tu=56, tv=16, q=7, r=1, hu=16, hv=16, qb=8)]
+LAYOUTS = [dict(tu=40, tv=16, q=5, r=1, hu=16, hv=16, qb=8), dict(tu=40, tv=32, q=5, r=2, hu=16, hv=16, qb=8),
+           dict(tu=56, tv=16, q=7, r=1, hu=16, hv=16, qb=8), dict(tu=24, tv=32, q=3, r=2, hu=16, hv=16, qb=8)]
 
 
 _PLAIN_SOURCE = opencl._source
@@ -109,8 +115,12 @@ def main() -> None:
     r = Renderer(lf, backend=be)
     nvidia = "NVIDIA" in be.label
     rows = []
+    plane_offsets = tiles.TilePack.plane_offsets
     for variant in ["new", *(["old"] if old else []), *EDITS]:
         opencl._source = edited_source(variant, old)
+        # an earlier kernel reads the quads as packed, (dv << 16 | du); the device copies are remade
+        tiles.TilePack.plane_offsets = (lambda self, pitch: self.quads) if variant == "old" else plane_offsets
+        be._plan_copies.clear()
         opencl.program = (lambda ctx, f, d, extra=(): _PLAIN_PROGRAM(ctx, f, d, (*extra, "-cl-nv-verbose"))) \
             if nvidia else _PLAIN_PROGRAM
         for lay in (LAYOUTS if variant in ("new", "old") else LAYOUTS[:2])[: 1 if args.quick else None]:
@@ -131,7 +141,7 @@ def main() -> None:
                     row["kernel_fraction_of_fp32_peak"], row["render_fraction_of_fp32_peak"] = mads / k / peak, mads / w / peak
                 print(row, flush=True)
                 rows.append(row)
-    opencl._source, opencl.program = _PLAIN_SOURCE, _PLAIN_PROGRAM
+    opencl._source, opencl.program, tiles.TilePack.plane_offsets = _PLAIN_SOURCE, _PLAIN_PROGRAM, plane_offsets
     cols = ["variant", "layout", "set", "taps", "kernel_ms", "render_ms", "kernel_fraction_of_fp32_peak",
             "render_fraction_of_fp32_peak", "registers"]
     fmt = {"kernel_ms": ".2f", "render_ms": ".2f", "kernel_fraction_of_fp32_peak": ".3f",

@@ -9,21 +9,29 @@
  * The output is normalised here: the host reads finished pixels.
  *
  * Parallel structure. Taps come grouped by source view (groups, with a box origin dv0, du0)
- * and cut into quads (four taps at columns du .. du + 3 of one row dv). For each group the
+ * and cut into quads (up to four taps at columns du .. du + 3 of one row dv). For each group the
  * work-group stages rows v_t + dv0 .. (its `rows`) and columns u_t + du0 .. + TU + HU of
  * the source view, every channel in its own float plane (zeros outside the image), then
- * each work-item, owning R rows x Q adjacent columns, loads Q + 3 staged samples of a row
- * into registers per quad and channel and applies the quad's four weights: 4 Q
- * multiply-adds per Q + 3 local loads. Q is odd, so a warp's work-items read distinct
- * banks; the row pitch RP is chosen by the host for the same reason.
+ * each work-item, owning R rows x Q adjacent columns, loads Q + n - 1 staged samples of a
+ * row into registers per quad of width n (the column of its last non-zero weight, 1 .. 4) and
+ * channel and applies the quad's n weights: n Q multiply-adds per Q + n - 1 local loads, no
+ * multiply-adds by the zero weights of narrow quads (hyperfan taps lie in thin streaks: about
+ * two per row). The row pitch RP is chosen by the host so that a warp's work-items read
+ * distinct banks, and the plane stride PS so that a warp's staging store writes distinct ones.
  *
  * Staging is much of the kernel's time: on an NVIDIA H200 (17x17x1024x1024x3, hyperfans of
  * bench/gpu.py) a slice with its global loads replaced by constants ran 1.25x (40,000 taps)
  * to 1.8x (2,000 taps) faster. So a row is staged by one warp (TW work-items), each lane
  * issuing all its KF loads of the row (two rows at a time) before its first store, with one
  * 64-bit index per row; a flat loop over the tile (one load, then its store, some 25 integer
- * operations per float) was 1.2x (40,000 taps) to 1.6x (2,000 taps) slower.
- * The next quad's offset and weights are read while the current one is applied.
+ * operations per float) was 1.2x (40,000 taps) to 1.6x (2,000 taps) slower. Each float's
+ * column and plane are worked out once per work-item, and a group staged wholly inside the
+ * image skips the bounds tests: index arithmetic kept the integer pipe the busiest (Nsight
+ * Compute on the CUDA build of this source, bench/tiled_cuda.py).
+ * A group's quads (offsets and weights, at most QL) are staged in local memory with its
+ * samples: read from global memory at every quad they cost a quarter of the kernel's time
+ * (NVIDIA H100, 40,000 taps). The next group's descriptor and the next quad are read while
+ * the current ones are applied.
  *
  * Weights: with HAS_WEIGHT the weight map W is staged as one more plane and the channels
  * are staged as W x; B is then that plane's sum. Without a weight map and with HOST_WEIGHT,
@@ -36,7 +44,7 @@
  * weight is within 7 u S_B (gpulf.backends.tiles).
  *
  * Compile-time: NC (channels), HAS_WEIGHT, HOST_WEIGHT, HALF (x and W stored as IEEE half,
- * read by vload_half), CLAMP, TU, TV, Q, R, HU, HV, RP, QB, VB.
+ * read by vload_half), CLAMP, TU, TV, Q, R, HU, HV, RP, PS, QB, VB, QL.
  * Linear indices are `long`: a light field may hold more than 2^31 samples.
  */
 #ifndef HALF
@@ -58,7 +66,7 @@
 #define NTH (NTU * (TV / R))
 #define ROWS (TV + HV)
 #define WS (TU + HU)       /* staged columns */
-#define PLANE (ROWS * RP)  /* floats per staged plane */
+#define PLANE PS           /* floats per staged plane (>= ROWS RP, chosen by the host) */
 #define WIN (Q + 3)        /* a quad's register window */
 #define SE (WS * NC)       /* floats of one staged row in global memory */
 #if NTH % 32 == 0
@@ -70,6 +78,37 @@
 #define KF ((SE + TW - 1) / TW) /* floats of a row per work-item */
 #define KW ((WS + TW - 1) / TW) /* weight columns of a row per work-item */
 
+/* Adds a quad of width n (a constant where it is called, so each width gets its own code)
+ * to the sums p[r][ch][q] of one output view: per row and plane, Q + n - 1 staged samples
+ * loaded into registers and n Q multiply-adds. */
+static inline __attribute__((always_inline)) void apply_quad(const int n, __local const float *at,
+                                                           const float4 w, float p[R][NP][Q])
+{
+#pragma unroll
+    for (int r = 0; r < R; ++r)
+#pragma unroll
+        for (int ch = 0; ch < NP; ++ch) {
+            __local const float *row = at + ch * PLANE + r * RP;
+            float win[WIN];
+#pragma unroll
+            for (int k = 0; k < WIN; ++k)
+                if (k < Q + n - 1)
+                    win[k] = row[k];
+#pragma unroll
+            for (int q = 0; q < Q; ++q) {
+                float a = p[r][ch][q];
+                a = fma(w.x, win[q], a);
+                if (n > 1)
+                    a = fma(w.y, win[q + 1], a);
+                if (n > 2)
+                    a = fma(w.z, win[q + 2], a);
+                if (n > 3)
+                    a = fma(w.w, win[q + 3], a);
+                p[r][ch][q] = a;
+            }
+        }
+}
+
 __kernel __attribute__((reqd_work_group_size(NTH, 1, 1))) void convolve_tiled(
     __global const STORE_T *restrict x,    /* (Nt, Ns, Nv, Nu, NC) */
     __global const STORE_T *restrict wmap, /* (Nt, Ns, Nv, Nu), if HAS_WEIGHT */
@@ -77,7 +116,7 @@ __kernel __attribute__((reqd_work_group_size(NTH, 1, 1))) void convolve_tiled(
     __global const int *restrict grows,    /* (G): staged rows */
     __global const int *restrict starts,   /* (G, VB + 1): quad ranges per output view */
     const int ngroups,
-    __global const int *restrict quads,    /* (Nq): dv_rel << 16 | du_rel */
+    __global const int *restrict quads,    /* (Nq): (dv_rel RP + du_rel) << 2 | (width - 1) */
     __global const float4 *restrict qw,    /* (Nq): weights of du_rel .. du_rel + 3 */
     __global const int2 *restrict sets,    /* (Z): first output view (t0, s0) of each work-group row */
     const int Nt, const int Ns, const int Nv, const int Nu,
@@ -89,6 +128,8 @@ __kernel __attribute__((reqd_work_group_size(NTH, 1, 1))) void convolve_tiled(
     __global float *restrict wout)         /* (Z VB, Nv, Nu) */
 {
     __local float tile[NP * PLANE];
+    __local int lq[QL + 1]; /* one more: the read-ahead past a view's last quad needs no test */
+    __local float4 lw[QL + 1];
     const int lid = get_local_id(0);
     const int lane = lid % TW, sw = lid / TW;
     const int tx = lid % NTU, ty = lid / NTU;
@@ -96,8 +137,19 @@ __kernel __attribute__((reqd_work_group_size(NTH, 1, 1))) void convolve_tiled(
     const int z = get_group_id(2);
     const int2 first = sets[z];
     const long view_px = (long)Nv * Nu;
+    /* where each float this lane stages lands in a staged row, the same for every group: its
+     * column and plane (the floats of a row in global memory interleave the channels) */
+    int scol[KF], soff[KF];
+#pragma unroll
+    for (int k = 0; k < KF; ++k) {
+        const int f = lane + TW * k;
+        scol[k] = f / NC;
+        soff[k] = (f - scol[k] * NC) * PLANE + scol[k];
+    }
+    /* this work-item's first sample in a staged plane: a quad adds its own offset */
+    const int tbase = ty * R * RP + tx * Q;
 
-    float s[VB][R][Q][NP], c[VB][R][Q][NP], p[VB][R][Q][NP];
+    float s[VB][R][NP][Q], c[VB][R][NP][Q], p[VB][R][NP][Q];
 #pragma unroll
     for (int j = 0; j < VB; ++j)
 #pragma unroll
@@ -106,22 +158,47 @@ __kernel __attribute__((reqd_work_group_size(NTH, 1, 1))) void convolve_tiled(
             for (int q = 0; q < Q; ++q)
 #pragma unroll
                 for (int ch = 0; ch < NP; ++ch)
-                    s[j][r][q][ch] = c[j][r][q][ch] = p[j][r][q][ch] = 0.0f;
+                    s[j][r][ch][q] = c[j][r][ch][q] = p[j][r][ch][q] = 0.0f;
     int in_block = 0;
 
+    /* the next group's descriptor is read while this one is staged and applied */
+    int4 gi_next = groups[0];
+    int rows_next = grows[0], st_next[VB + 1];
+#pragma unroll
+    for (int j = 0; j <= VB; ++j)
+        st_next[j] = starts[j];
     for (int g = 0; g < ngroups; ++g) {
-        const int4 gi = groups[g];
+        const int4 gi = gi_next;
+        const int rows = rows_next;
+        int st[VB + 1];
+#pragma unroll
+        for (int j = 0; j <= VB; ++j)
+            st[j] = st_next[j];
+        if (g + 1 < ngroups) {
+            gi_next = groups[g + 1];
+            rows_next = grows[g + 1];
+#pragma unroll
+            for (int j = 0; j <= VB; ++j)
+                st_next[j] = starts[(g + 1) * (VB + 1) + j];
+        }
         const int tt = first.x + gi.x, ss = first.y + gi.y;
         if ((uint)tt >= (uint)Nt || (uint)ss >= (uint)Ns)
             continue; /* the same for the whole work-group */
-        const int rows = grows[g];
         const long vbase = ((long)tt * Ns + ss) * view_px;
         const int v_s = v_t + gi.z, u_s = u_t + gi.w;
         barrier(CLK_LOCAL_MEM_FENCE); /* the last group's reads are done */
+        /* the group's quads (at most QL: gpulf.backends.tiles) staged beside its samples:
+         * read from local memory they cost no global-memory latency per quad */
+        for (int i = lid; i < st[VB] - st[0]; i += NTH) {
+            lq[i] = quads[st[0] + i];
+            lw[i] = qw[st[0] + i];
+        }
         /* Staging: warp `sw` of the work-group stages rows sw, sw + NSW, ...; in a row its lane
          * stages floats lane + TW k (k < KF) of the row's WS NC consecutive floats in global
          * memory (coalesced), all KF loads issued before the first store. */
         const long origin = vbase + (long)v_s * Nu + u_s, gbase = origin * NC;
+        /* a group staged wholly inside the image (most of them) needs no bounds checks */
+        const int inside = v_s >= 0 && v_s + rows <= Nv && u_s >= 0 && u_s + WS <= Nu;
 #if NP > NC
         for (int r = sw; r < rows; r += NSW) {
             const int vin = (uint)(v_s + r) < (uint)Nv;
@@ -145,59 +222,48 @@ __kernel __attribute__((reqd_work_group_size(NTH, 1, 1))) void convolve_tiled(
 #pragma unroll 2 /* two rows' loads in flight */
         for (int r = sw; r < rows; r += NSW) {
             const int vin = (uint)(v_s + r) < (uint)Nv;
-            const long xrow = gbase + (long)r * Nu * NC;
+            __global const STORE_T *xr = x + (gbase + (long)r * Nu * NC + lane);
             float val[KF];
+            if (inside) {
 #pragma unroll
-            for (int k = 0; k < KF; ++k) {
-                const int f = lane + TW * k;
-                val[k] = f < SE && vin && (uint)(u_s + f / NC) < (uint)Nu ? LOAD(x, xrow + f) : 0.0f;
+                for (int k = 0; k < KF; ++k)
+                    val[k] = lane + TW * k < SE ? LOAD(xr, TW * k) : 0.0f;
+            } else {
+#pragma unroll
+                for (int k = 0; k < KF; ++k)
+                    val[k] = lane + TW * k < SE && vin && (uint)(u_s + scol[k]) < (uint)Nu ? LOAD(xr, TW * k) : 0.0f;
             }
 #pragma unroll
-            for (int k = 0; k < KF; ++k) {
-                const int f = lane + TW * k;
-                if (f < SE) {
-                    const int col = f / NC, ch = f - col * NC;
+            for (int k = 0; k < KF; ++k)
+                if (lane + TW * k < SE) {
 #if HAS_WEIGHT
-                    val[k] *= tile[NC * PLANE + r * RP + col];
+                    val[k] *= tile[NC * PLANE + r * RP + scol[k]];
 #endif
-                    tile[ch * PLANE + r * RP + col] = val[k];
+                    tile[soff[k] + r * RP] = val[k];
                 }
-            }
         }
         barrier(CLK_LOCAL_MEM_FENCE);
 #pragma unroll
         for (int j = 0; j < VB; ++j) {
-            const int q0 = starts[g * (VB + 1) + j], q1 = starts[g * (VB + 1) + j + 1];
+            const int q0 = st[j] - st[0], q1 = st[j + 1] - st[0];
             /* the next quad's offset and weights are read while this one is applied */
-            int qo_next = q0 < q1 ? quads[q0] : 0;
-            float4 w_next = q0 < q1 ? qw[q0] : (float4)(0.0f);
+            int qo_next = lq[q0];
+            float4 w_next = lw[q0];
             for (int qi = q0; qi < q1; ++qi) {
                 const int qo = qo_next;
                 const float4 w = w_next;
-                if (qi + 1 < q1) {
-                    qo_next = quads[qi + 1];
-                    w_next = qw[qi + 1];
+                qo_next = lq[qi + 1];
+                w_next = lw[qi + 1];
+                /* the quad: its offset in a staged plane, dv RP + du, and its width n - 1
+                 * (gpulf.backends.tiles.TilePack.plane_offsets), which picks a copy of the code
+                 * made for it: the same for the whole work-group */
+                __local const float *at = tile + tbase + (qo >> 2);
+                switch (qo & 3) {
+                case 3: apply_quad(4, at, w, p[j]); break;
+                case 2: apply_quad(3, at, w, p[j]); break;
+                case 1: apply_quad(2, at, w, p[j]); break;
+                default: apply_quad(1, at, w, p[j]);
                 }
-                const int at = ((ty * R + (qo >> 16)) * RP) + tx * Q + (qo & 0xffff);
-#pragma unroll
-                for (int r = 0; r < R; ++r)
-#pragma unroll
-                    for (int ch = 0; ch < NP; ++ch) {
-                        __local const float *row = tile + ch * PLANE + at + r * RP;
-                        float win[WIN];
-#pragma unroll
-                        for (int k = 0; k < WIN; ++k)
-                            win[k] = row[k];
-#pragma unroll
-                        for (int q = 0; q < Q; ++q) {
-                            float a = p[j][r][q][ch];
-                            a = fma(w.x, win[q], a);
-                            a = fma(w.y, win[q + 1], a);
-                            a = fma(w.z, win[q + 2], a);
-                            a = fma(w.w, win[q + 3], a);
-                            p[j][r][q][ch] = a;
-                        }
-                    }
                 if (++in_block == QB) { /* uniform: every work-item counts the same quads */
                     in_block = 0;
 #pragma unroll
@@ -208,8 +274,8 @@ __kernel __attribute__((reqd_work_group_size(NTH, 1, 1))) void convolve_tiled(
                             for (int q = 0; q < Q; ++q)
 #pragma unroll
                                 for (int ch = 0; ch < NP; ++ch) {
-                                    kahan_add(&s[jj][r][q][ch], &c[jj][r][q][ch], p[jj][r][q][ch]);
-                                    p[jj][r][q][ch] = 0.0f;
+                                    kahan_add(&s[jj][r][ch][q], &c[jj][r][ch][q], p[jj][r][ch][q]);
+                                    p[jj][r][ch][q] = 0.0f;
                                 }
                 }
             }
@@ -232,8 +298,8 @@ __kernel __attribute__((reqd_work_group_size(NTH, 1, 1))) void convolve_tiled(
                 float a[NP];
 #pragma unroll
                 for (int ch = 0; ch < NP; ++ch) {
-                    kahan_add(&s[j][r][q][ch], &c[j][r][q][ch], p[j][r][q][ch]);
-                    a[ch] = s[j][r][q][ch];
+                    kahan_add(&s[j][r][ch][q], &c[j][r][ch][q], p[j][r][ch][q]);
+                    a[ch] = s[j][r][ch][q];
                 }
 #if NP > NC
                 float b = a[NC];

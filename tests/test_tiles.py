@@ -21,6 +21,7 @@ def unpack(p: tiles.TilePack, cfg: tiles.TileConfig) -> dict:
     """Every packed tap as ``{(j, dt, ds, dv, du): w}``, checking the layout's limits."""
     out = {}
     for g, (dt, dsr, dv0, du0) in enumerate(p.groups.tolist()):
+        assert 0 < p.starts[g, -1] - p.starts[g, 0] <= cfg.ql
         for j in range(cfg.vb):
             for qi in range(p.starts[g, j], p.starts[g, j + 1]):
                 dvr, dur = int(p.quads[qi]) >> 16, int(p.quads[qi]) & 0xFFFF
@@ -35,16 +36,28 @@ def unpack(p: tiles.TilePack, cfg: tiles.TileConfig) -> dict:
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.integers(1, 400), st.integers(0, 2**31 - 1), st.integers(1, 3), st.integers(3, 20), st.integers(0, 12))
-def test_pack_holds_every_tap_once(n, seed, vb, hu, hv):
+@given(st.integers(1, 400), st.integers(0, 2**31 - 1), st.integers(1, 3), st.integers(3, 20), st.integers(0, 12),
+       st.integers(1, 200))
+def test_pack_holds_every_tap_once(n, seed, vb, hu, hv, ql):
     rng = np.random.default_rng(seed)
     off = np.unique(rng.integers(-15, 16, (n, 4)), axis=0)
     w = rng.standard_normal(len(off)).astype(np.float32)
     w[w == 0] = 1
-    cfg = tiles.TileConfig(tu=15, tv=4, q=5, r=2, hu=hu, hv=hv, vb=vb)
+    cfg = tiles.TileConfig(tu=15, tv=4, q=5, r=2, hu=hu, hv=hv, vb=vb, ql=ql)
     p = tiles.pack(off, w, cfg)
     assert unpack(p, cfg) == {(j, *map(int, o)): float(x) for j in range(vb) for o, x in zip(off, w)}
     assert p.taps == vb * len(w) and 0 < p.fill <= 1
+    # a quad starts at a tap and its width ends at one: no multiply-add of a zero at either end
+    assert np.all(p.weights[:, 0] != 0)
+    assert np.all(p.weights[np.arange(p.nquads), p.widths - 1] != 0)
+
+
+def test_quads_cover_each_row_with_the_fewest():
+    # columns 0, 5..8, 12 of one row: greedy from the first uncovered tap takes three quads
+    # (0; 5..8; 12), where quads aligned to the row's first tap would take four
+    off = np.array([[0, 0, 0, u] for u in (0, 5, 6, 7, 8, 12)])
+    p = tiles.pack(off, np.ones(len(off), np.float32), tiles.TileConfig())
+    assert p.nquads == 3 and list(p.widths) == [1, 4, 1] and p.fill == 1
 
 
 def test_pack_of_a_hyperfan_fills_its_quads():
@@ -76,6 +89,25 @@ def test_row_pitch_spreads_a_warp_over_the_banks():
         assert np.bincount(banks).max() == 1
 
 
+def test_plane_stride_spreads_a_staging_store_over_the_banks():
+    # rows of nc interleaved channels staged into nc planes: 32 consecutive floats of a row
+    # go to 32 distinct banks (a stride that is a multiple of 32 would put the planes on the
+    # same banks: an nc-way conflict)
+    for size, width, nc in [(1792, 56, 3), (2304, 72, 3), (1000, 40, 2), (512, 16, 4)]:
+        stride = tiles.plane_stride(size, width, nc, 32)
+        assert size <= stride < size + 32
+        f = np.arange(width * nc)
+        banks = ((f % nc) * stride + f // nc) % 32
+        assert max(np.bincount(banks[k:k + 32]).max() for k in range(0, len(f), 32)) == 1
+
+
+def test_plane_offsets_are_the_quads_in_a_staged_plane():
+    off = np.array([[0, 0, 0, 0], [0, 0, 0, 2], [0, 0, 3, 5], [0, 0, 3, 6], [0, 0, 3, 7], [0, 0, 3, 8]])
+    p = tiles.pack(off, np.ones(len(off), np.float32), tiles.TileConfig())
+    # (0, 0) width 3; (3, 5) width 4 (5..8): dv_rel 57 + du_rel, width - 1 in the low bits
+    assert list(p.plane_offsets(57)) == [(0 << 2) | 2, ((3 * 57 + 5) << 2) | 3]
+
+
 def test_config_checks():
     with pytest.raises(ParameterError, match="must be odd"):
         tiles.TileConfig(q=4, tu=80, r=1)
@@ -84,8 +116,8 @@ def test_config_checks():
     with pytest.raises(ParameterError, match="at least 3"):
         tiles.TileConfig(hu=2)  # quads need three columns of halo
     big = tiles.TileConfig(tu=406, tv=64, hu=64, hv=64)
-    small = tiles.fitting(big, lambda c: c.local_bytes(4) <= 48 * 1024)
-    assert small.local_bytes(4) <= 48 * 1024 and small.tu == 406 and small.hv == small.hu == 3
+    small = tiles.fitting(big, lambda c: c.local_bytes(4, 3) <= 48 * 1024)
+    assert small.local_bytes(4, 3) <= 48 * 1024 and small.tu == 406 and small.hv == small.hu == 3
     assert tiles.fitting(tiles.TileConfig(), lambda c: True) == tiles.TileConfig()
     with pytest.raises(ParameterError, match="local memory"):
         tiles.fitting(big, lambda c: False)
@@ -146,7 +178,7 @@ def bound(lf, taps, w, y, b_hat, c):
 LAYOUTS = [
     tiles.TileConfig(tu=6, tv=4, q=3, r=2, hu=4, hv=3, qb=2),  # many tiles and split groups
     tiles.TileConfig(tu=10, tv=3, q=5, r=1, hu=8, hv=8, qb=8, vb=2),
-    tiles.TileConfig(tu=7, tv=2, q=7, r=2, hu=16, hv=16, qb=1, vb=3),
+    tiles.TileConfig(tu=7, tv=2, q=7, r=2, hu=16, hv=16, qb=1, vb=3, ql=3),  # groups split at 3 quads
     # work-groups of whole warps (rows staged a warp each, fewer rows than warps at times)
     # and of 48 work-items (no whole number of warps: all of them stage each row)
     tiles.TileConfig(tu=32, tv=4, q=1, r=1, hu=5, hv=2, qb=3),

@@ -259,10 +259,10 @@ class KernelBackend(Backend):
     pixels), by :attr:`tiled`.
     """
 
-    #: Default tile layouts ``(CPU device, GPU device)``. On an NVIDIA H100
-    #: (bench/results/gpu-tiled2-*-h100) 40x16 pixels per work-group, 5x1 per work-item, was
-    #: the fastest layout over both hyperfans of 17x17x1024x1024x3 for OpenCL (of eight) and
-    #: for Warp (of four): 3.8e12 and 1.6e12 multiply-adds/s at 40,000 taps.
+    #: Default tile layouts ``(CPU device, GPU device)``. On an NVIDIA H100 40x16 pixels per
+    #: work-group, 5x1 per work-item, was Warp's fastest layout (of four) over both hyperfans
+    #: of 17x17x1024x1024x3: 1.8e12 multiply-adds/s at 40,000 taps
+    #: (bench/results/gpu-tiled4-warp-partial-h100); OpenCL has its own.
     tiles: ClassVar[tuple[tiles.TileConfig, tiles.TileConfig]] = (tiles.TileConfig(),
                                                                   tiles.TileConfig(tu=40, q=5, r=1))
 
@@ -307,7 +307,7 @@ class KernelBackend(Backend):
     def tiled_bytes(self, cfg: tiles.TileConfig, nc: int, weighted: bool, host_weight: bool) -> int:
         """Local memory one work-group of the tiled kernel stages: ``nc`` channel planes and
         a weight plane unless the weight comes from prefix tables (``kernels/tiled.cl``)."""
-        return cfg.local_bytes(nc + (0 if host_weight and not weighted else 1))
+        return cfg.local_bytes(nc + (0 if host_weight and not weighted else 1), nc)
 
     @abstractmethod
     def gather_tiled(self, job: GatherJob, plan: tiles.TiledPlan, *, clamp: bool, min_weight: float,

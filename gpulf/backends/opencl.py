@@ -58,6 +58,14 @@ def _source(name: str) -> str:
     return (folder / "compensated.cl").read_text() + "\n" + (folder / name).read_text()
 
 
+def tiled_defines(cfg: tiles.TileConfig, nc: int, *, has_weight: bool, host_weight: bool, half: bool = False,
+                  clamp: bool = False) -> dict[str, int]:
+    """The compile-time constants of ``kernels/tiled.cl`` for a layout and ``nc`` channels."""
+    return {"NC": nc, "HAS_WEIGHT": has_weight, "HOST_WEIGHT": host_weight, "HALF": half, "CLAMP": clamp,
+            "TU": cfg.tu, "TV": cfg.tv, "Q": cfg.q, "R": cfg.r, "HU": cfg.hu, "HV": cfg.hv, "RP": cfg.pitch,
+            "PS": cfg.plane(nc), "QB": cfg.qb, "VB": cfg.vb, "QL": cfg.ql}
+
+
 def program(context: Any, filename: str, defines: dict[str, int], extra: tuple[str, ...] = ()) -> tuple[Any, dict[str, Any]]:
     """The built program of ``kernels/<filename>`` for a context, from the cache if built.
 
@@ -90,6 +98,11 @@ class OpenCLBackend(KernelBackend):
     #: per term (bench/results/kernels-cpu-*: 9x9x128x128x3, 2 cores, rows 8); the GPU
     #: default waits for a measurement (bench/gpu.py).
     blocks = (16, 1)
+    #: Tile layouts ``(CPU, GPU)``: on an NVIDIA H100 56x16 pixels per work-group, 7x1 per
+    #: work-item, 16 quads per plain-float block was the fastest of eight layouts at 40,000
+    #: taps (17x17x1024x1024x3): 5.1e12 multiply-adds/s, 15.0 ms, 21.5 % of the FP32 peak in
+    #: the kernel (bench/results/gpu-tiled4-*-h100).
+    tiles = (tiles.TileConfig(), tiles.TileConfig(qb=16))
 
     @classmethod
     def devices(cls) -> list[tuple[str, Any]]:
@@ -216,14 +229,15 @@ class OpenCLBackend(KernelBackend):
                      return_weight: bool, half: bool) -> Iterator[tuple[np.ndarray, np.ndarray | None]]:
         nt, ns, nv, nu, nc = job.shape
         cfg = tp.config
-        defines = {"NC": nc, "HAS_WEIGHT": job.w is not None, "HOST_WEIGHT": tp.host_weight, "HALF": half,
-                   "CLAMP": clamp, "TU": cfg.tu, "TV": cfg.tv, "Q": cfg.q, "R": cfg.r, "HU": cfg.hu, "HV": cfg.hv,
-                   "RP": cfg.pitch, "QB": cfg.qb, "VB": cfg.vb}
+        defines = tiled_defines(cfg, nc, has_weight=job.w is not None, host_weight=tp.host_weight, half=half,
+                                clamp=clamp)
         _, kernels = program(self.context, "tiled.cl", defines, ("-cl-fp32-correctly-rounded-divide-sqrt",))
         kernel = kernels["convolve_tiled"]
         x_buf, w_buf = job.resident or self.upload(job.x, job.w, half=half)
         d = self.plan_copies(tp)
-        bufs = [d["groups"], d["rows"], d["starts"], np.int32(len(tp.pack.rows)), d["quads"], d["weights"]]
+        if "plane_offsets" not in d:  # this kernel's form of the quads, kept with the plan's copies
+            d["plane_offsets"] = self.plan_array(tp.pack.plane_offsets(cfg.pitch), "int")
+        bufs = [d["groups"], d["rows"], d["starts"], np.int32(len(tp.pack.rows)), d["plane_offsets"], d["weights"]]
         table = d["tables"]
         gu, gv = tiles.launch_grid(nv, nu, cfg)
         for (sets, _, _, slots), (sets_b, boxes_b, toffs_b) in zip(tp.chunks, d["chunks"]):

@@ -8,13 +8,17 @@ work-item holding ``R x Q`` output pixels (all channels) in registers. This modu
 tap set for them, once per tap set and layout, on the host:
 
 - **Groups.** Taps are grouped by source view. A group's taps span a box of rows
-  ``dv0 .. dv0 + HV`` and columns ``du0 .. du0 + HU``; a view whose taps spread wider is
-  split into several groups (the view is staged once per group).
-- **Quads.** Within a group the taps of one row ``dv`` are cut into runs of four adjacent
-  columns ``du .. du + 3`` (missing taps weigh 0): a work-item loads ``Q + 3`` adjacent
-  staged samples into registers and applies the four taps to its ``Q`` columns, four
-  multiply-adds per load instead of one. A quad is stored as ``(dv - dv0) << 16 | (du - du0)``
-  and a ``float4`` of weights.
+  ``dv0 .. dv0 + HV`` and columns ``du0 .. du0 + HU`` and make at most ``ql`` quads; a view
+  whose taps spread wider or make more is split into several groups (the view is staged
+  once per group).
+- **Quads.** Within a group the taps of one row ``dv`` are cut into runs of up to four
+  adjacent columns ``du .. du + 3`` (missing taps weigh 0), each starting at the row's first
+  tap not yet covered: a work-item loads ``Q + n - 1`` adjacent staged samples into registers
+  and applies the quad's ``n`` columns (its width: the last non-zero weight) to its ``Q``
+  columns, up to four multiply-adds per load instead of one. A quad is stored as
+  ``(dv - dv0) << 16 | (du - du0)`` and a ``float4`` of weights. Hyperfan kernels are sparse
+  (a view's taps lie along a cross or a diagonal streak, about two taps per row at 2,000 taps
+  over 17x17 views), so most quads are narrower than four.
 - **Views per group** (``VB``). For the full 4D output a work-group renders ``VB``
   adjacent output views ``(t0, s0 .. s0 + VB - 1)`` and stages each source view once for
   all of them: group ``(dt, ds_rel)`` holds, for each output view ``j``, the taps with
@@ -50,7 +54,7 @@ from ..errors import ParameterError
 from .bound import accumulation_c as block_c
 
 __all__ = ["TileConfig", "TilePack", "TiledPlan", "pack", "plan", "border_table", "border_weight", "accumulation_c",
-           "row_pitch", "fitting", "in_view_order", "QUAD"]
+           "row_pitch", "plane_stride", "fitting", "in_view_order", "QUAD"]
 
 #: Taps per quad: adjacent columns applied from one register window.
 QUAD = 4
@@ -63,9 +67,9 @@ class TileConfig:
     The default (56 x 16 pixels per work-group, 7 columns per work-item) is, among the
     layouts ``bench/kernel_resources.py`` compiles for an H100 (sm_90), one that keeps every
     sum in registers with the most multiply-adds per local load (28 per 10) and room for
-    five work-groups per SM (OpenCL: 101 registers; Warp: 178). GPUs default to 40 x 16
-    with 5 x 1 per work-item, both backends' fastest on an NVIDIA H100 (``bench/gpu.py``,
-    :attr:`gpulf.backends.base.KernelBackend.tiles`).
+    five work-groups per SM (OpenCL: 101 registers; Warp: 178). On GPUs OpenCL defaults to
+    it with 16 quads per block and Warp to 40 x 16 with 5 x 1 per work-item, each backend's
+    fastest on an NVIDIA H100 (``bench/gpu.py``, the backends' ``tiles``).
 
     Attributes
     ----------
@@ -80,6 +84,9 @@ class TileConfig:
         Quads per plain-float32 accumulation block (Kahan between blocks).
     vb : int
         Output views per work-group (1 for a slice).
+    ql : int
+        Most quads of one group (all its output views): the OpenCL kernel stages a group's
+        quads in local memory beside its samples; a piece of a view with more is split.
     """
 
     tu: int = 56
@@ -90,9 +97,10 @@ class TileConfig:
     hv: int = 16
     qb: int = 8
     vb: int = 1
+    ql: int = 128
 
     def __post_init__(self):
-        for name in ("tu", "tv", "q", "r", "hu", "hv", "qb", "vb"):
+        for name in ("tu", "tv", "q", "r", "hu", "hv", "qb", "vb", "ql"):
             _checks.number(name, getattr(self, name), lo=0 if name == "hv" else 1, hi=1024, integer=True)
         if self.q % 2 == 0:
             raise ParameterError(f"tile q (columns per work-item) must be odd, got {self.q}")
@@ -116,9 +124,15 @@ class TileConfig:
         """Staged row pitch in floats (:func:`row_pitch`)."""
         return row_pitch(self.tu + self.hu, self.tu // self.q, self.q, self.r)
 
-    def local_bytes(self, planes: int) -> int:
-        """Local memory of one work-group staging ``planes`` float planes."""
-        return 4 * planes * self.rows * self.pitch
+    def plane(self, nc: int) -> int:
+        """Floats per staged plane (:func:`plane_stride`) when a row of ``nc`` interleaved
+        channels is staged into ``nc`` planes."""
+        return plane_stride(self.rows * self.pitch, self.tu + self.hu, nc, min(32, self.threads))
+
+    def local_bytes(self, planes: int, nc: int) -> int:
+        """Local memory of one work-group staging ``planes`` float planes (``nc`` of them
+        channels) and ``ql`` quads."""
+        return 4 * planes * self.plane(nc) + (4 + 4 * QUAD) * (self.ql + 1)
 
     def with_(self, **changes) -> TileConfig:
         return replace(self, **changes)
@@ -135,6 +149,25 @@ def row_pitch(width: int, threads_u: int, q: int, r: int, banks: int = 32, warp:
         degree = np.bincount(((ty * r) * p + tx * q) % banks, minlength=banks).max()
         if best_degree is None or degree < best_degree:
             best, best_degree = p, degree
+        if degree == 1:
+            break
+    return best
+
+
+@lru_cache(maxsize=256)
+def plane_stride(size: int, width: int, nc: int, lanes: int, banks: int = 32) -> int:
+    """The smallest plane stride ``>= size`` (floats) under which one staging store of a warp,
+    lane ``l`` writing float ``f = l + lanes k`` of a row of ``width`` pixels of ``nc``
+    interleaved channels to plane ``f % nc``, column ``f // nc``, hits the fewest banks twice
+    (with a stride that is a multiple of the banks, every plane lands on the same banks: an
+    ``nc``-way conflict)."""
+    f = np.arange(width * nc)
+    best, best_degree = size, None
+    for stride in range(size, size + banks):
+        addr = (f % nc) * stride + f // nc
+        degree = max(np.bincount(addr[k:k + lanes] % banks, minlength=banks).max() for k in range(0, len(f), lanes))
+        if best_degree is None or degree < best_degree:
+            best, best_degree = stride, degree
         if degree == 1:
             break
     return best
@@ -177,10 +210,25 @@ class TilePack:
     def nquads(self) -> int:
         return int(self.quads.shape[0])
 
+    def plane_offsets(self, pitch: int) -> np.ndarray:
+        """(Nq,) int32: each quad as the OpenCL kernel reads it, its offset in a staged plane of
+        row pitch ``pitch`` and its width, ``(dv_rel pitch + du_rel) << 2 | (width - 1)``."""
+        q = self.quads.astype(np.int64)
+        out = (((q >> 16) * pitch + (q & 0xFFFF)) << 2) | (np.maximum(self.widths, 1) - 1)
+        return np.ascontiguousarray(out.astype(np.int32))
+
+    @property
+    def widths(self) -> np.ndarray:
+        """(Nq,) int: each quad's width, the column of its last non-zero weight plus one (the
+        kernels apply only that many columns)."""
+        nz = self.weights != 0
+        return np.where(nz.any(axis=1), QUAD - np.argmax(nz[:, ::-1], axis=1), 0)
+
     @property
     def fill(self) -> float:
-        """Fraction of the quads' multiply-adds that are real taps (the rest weigh 0)."""
-        return self.taps / max(1, QUAD * self.nquads)
+        """Fraction of the multiply-adds the kernels issue (each quad's :attr:`widths`) that
+        are real taps (the rest weigh 0)."""
+        return self.taps / max(1, int(self.widths.sum()))
 
 
 def _runs(*keys: np.ndarray) -> np.ndarray:
@@ -192,6 +240,24 @@ def _runs(*keys: np.ndarray) -> np.ndarray:
         for k in keys:
             new[1:] |= k[1:] != k[:-1]
     return np.cumsum(new) - 1
+
+
+def _greedy_quads(row: np.ndarray, du: np.ndarray) -> np.ndarray:
+    """The quad of each tap of rows sorted by ``(row, du)``, numbered from 0 in each row: a
+    quad starts at the row's first tap not yet covered and covers ``QUAD`` columns from there
+    (the fewest quads that cover a row)."""
+    quad = np.full(len(du), -1, dtype=np.int64)
+    it = 0
+    while True:
+        open_ = np.flatnonzero(quad < 0)
+        if not len(open_):
+            return quad
+        rows, first = np.unique(row[open_], return_index=True)
+        start = np.zeros(int(row[-1]) + 1, dtype=np.int64)
+        start[rows] = du[open_[first]]
+        covered = open_[du[open_] - start[row[open_]] < QUAD]
+        quad[covered] = it
+        it += 1
 
 
 def pack(offsets: np.ndarray, weights: np.ndarray, config: TileConfig) -> TilePack:
@@ -230,15 +296,17 @@ def pack(offsets: np.ndarray, weights: np.ndarray, config: TileConfig) -> TilePa
     dt, dsr, j, dv, du, ww, band_v, band_u = (a[order] for a in (dt, dsr, j, dv, du, ww, band_v, band_u))
     piece = _runs(dt, dsr, band_v, band_u)
     row = _runs(piece, j, dv)
-    row_first = np.r_[0, np.flatnonzero(np.diff(row)) + 1]
-    row_du = du[row_first][row]
-    quad = _runs(row, (du - row_du) // QUAD)
+    quad = _runs(row, _greedy_quads(row, du))
     q_first = np.r_[0, np.flatnonzero(np.diff(quad)) + 1]
     nq = len(q_first)
-    q_start = row_du[q_first] + QUAD * ((du[q_first] - row_du[q_first]) // QUAD)
+    q_start = du[q_first]
     qweights = np.zeros((nq, QUAD), dtype=np.float32)
     qweights[quad, du - q_start[quad]] = ww
     q_piece, q_view, q_dv = piece[q_first], j[q_first], dv[q_first]
+    # a group holds at most ql quads: a piece with more becomes several groups
+    p_first = np.r_[0, np.flatnonzero(np.diff(q_piece)) + 1]
+    rank = np.arange(nq) - np.repeat(p_first, np.diff(np.r_[p_first, nq]))
+    q_piece = _runs(q_piece, rank // config.ql)
     p_first = np.r_[0, np.flatnonzero(np.diff(q_piece)) + 1]
     dv0 = np.minimum.reduceat(q_dv, p_first)
     du0 = np.minimum.reduceat(q_start, p_first)

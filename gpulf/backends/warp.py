@@ -140,7 +140,7 @@ def _tiled_kernel(nc: int, has_weight: bool, host_weight: bool, half: bool, clam
     acc = wp.types.matrix(shape=(vb * r_ * q_, np_), dtype=wp.float32)
     win_t = wp.types.vector(length=q_ + tiles.QUAD - 1, dtype=wp.float32)
     store = wp.float16 if half else wp.float32
-    rows_, ntu, tv, tu, qb = cfg.rows, cfg.tu // cfg.q, cfg.tv, cfg.tu, cfg.qb
+    rows_, ntu, tv, tu, qb, ql = cfg.rows, cfg.tu // cfg.q, cfg.tv, cfg.tu, cfg.qb, cfg.ql
     # staged columns, padded so that a warp's first window load hits distinct banks (the
     # tile interleaves the channels: a work-item's columns are q nc floats apart)
     ws = tiles.row_pitch(cfg.tu + cfg.hu, ntu, cfg.q * nc, cfg.r * nc)
@@ -186,10 +186,15 @@ def _tiled_kernel(nc: int, has_weight: bool, host_weight: bool, half: bool, clam
                 if wp.static(has_weight):
                     wt = wp.tile_load(wmap, shape=(1, rows_, ws, 1),
                                       offset=(src, margin + v_t + gi[2], margin + u_t + gi[3], 0), storage="shared")
+                # the group's quads (at most ql) staged in shared memory beside its samples:
+                # read from there they cost no global-memory latency per quad
+                q_0 = starts[g, 0]
+                qt = wp.tile_load(quads, shape=(ql,), offset=(q_0,), storage="shared")
+                wt4 = wp.tile_load(qw, shape=(ql,), offset=(q_0,), storage="shared")
                 for j in range(wp.static(vb)):
-                    for qi in range(starts[g, j], starts[g, j + 1]):
-                        qo = quads[qi]
-                        w = qw[qi]
+                    for qi in range(starts[g, j] - q_0, starts[g, j + 1] - q_0):
+                        qo = wp.tile_extract(qt, qi)
+                        w = wp.tile_extract(wt4, qi)
                         row0 = ty * wp.static(r_) + (qo >> 16)
                         col0 = tx * wp.static(q_) + (qo & 0xFFFF)
                         for r in range(wp.static(r_)):
@@ -451,10 +456,10 @@ class WarpBackend(KernelBackend):
         return self.tiled_local_bytes, 1024
 
     def tiled_bytes(self, cfg: tiles.TileConfig, nc: int, weighted: bool, host_weight: bool) -> int:
-        # the Warp kernel stages interleaved channels at its own pitch, and the weight map
-        # (if any) as a second tile; an indicator is computed, not staged
+        # the Warp kernel stages interleaved channels at its own pitch, the weight map (if
+        # any) as a second tile (an indicator is computed, not staged) and the group's quads
         ws = tiles.row_pitch(cfg.tu + cfg.hu, cfg.tu // cfg.q, cfg.q * nc, cfg.r * nc)
-        return 4 * cfg.rows * ws * (nc + (1 if weighted else 0))
+        return 4 * cfg.rows * ws * (nc + (1 if weighted else 0)) + (4 + 4 * tiles.QUAD) * cfg.ql
 
     def _padded(self, res: _Resident, need: int) -> tuple[Any, Any]:
         """The resident light field (and weight) with a zero margin of at least ``need``
