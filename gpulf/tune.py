@@ -1381,9 +1381,10 @@ def auto(
         (the toolbox's, wrapping at the borders), whose SURE the reduced spectrum gives
         exactly. Otherwise :func:`gpulf.filter` with that angular boundary (None:
         :data:`gpulf.boundary.DEFAULT`): the search on the reduced spectrum is followed by a
-        compass search of ``refine_evaluations`` candidates scored by the exact SURE of the
-        applied filter, on a central crop of at most ``refine_samples`` samples per channel,
-        and ``predicted_mse`` is that filter's SURE on the whole light field.
+        pattern search (Hooke-Jeeves) of ``refine_evaluations`` candidates scored by the
+        exact SURE of the applied filter, on a central crop of at most ``refine_samples``
+        samples per channel, and ``predicted_mse`` is that filter's SURE on the whole light
+        field.
 
     Returns
     -------
