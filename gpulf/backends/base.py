@@ -260,9 +260,9 @@ class KernelBackend(Backend):
     """
 
     #: Default tile layouts ``(CPU device, GPU device)``. On an NVIDIA H100 40x16 pixels per
-    #: work-group, 5x1 per work-item, was Warp's fastest layout (of four) over both hyperfans
-    #: of 17x17x1024x1024x3: 1.8e12 multiply-adds/s at 40,000 taps
-    #: (bench/results/gpu-tiled4-warp-partial-h100); OpenCL has its own.
+    #: work-group, 5x1 per work-item, was Warp's fastest layout (of four) at 40,000 taps of
+    #: 17x17x1024x1024x3: the kernel at 1.8e12 multiply-adds/s (at 2,000 taps 24x32, 3x2
+    #: was 4 % faster; bench/results/gpu-tiled4-warp-partial-h100); OpenCL has its own.
     tiles: ClassVar[tuple[tiles.TileConfig, tiles.TileConfig]] = (tiles.TileConfig(),
                                                                   tiles.TileConfig(tu=40, q=5, r=1))
 

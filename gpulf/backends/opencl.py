@@ -100,8 +100,8 @@ class OpenCLBackend(KernelBackend):
     blocks = (16, 1)
     #: Tile layouts ``(CPU, GPU)``: on an NVIDIA H100 56x16 pixels per work-group, 7x1 per
     #: work-item, 16 quads per plain-float block was the fastest of eight layouts at 40,000
-    #: taps (17x17x1024x1024x3): 5.1e12 multiply-adds/s, 15.0 ms, 21.5 % of the FP32 peak in
-    #: the kernel (bench/results/gpu-tiled4-*-h100).
+    #: taps (17x17x1024x1024x3): the kernel 15.0 ms, 7.2e12 multiply-adds/s, 21.5 % of the
+    #: FP32 peak (bench/results/gpu-tiled4-*-h100).
     tiles = (tiles.TileConfig(), tiles.TileConfig(qb=16))
 
     @classmethod

@@ -69,7 +69,7 @@ class TileConfig:
     sum in registers with the most multiply-adds per local load (28 per 10) and room for
     five work-groups per SM (OpenCL: 101 registers; Warp: 178). On GPUs OpenCL defaults to
     it with 16 quads per block and Warp to 40 x 16 with 5 x 1 per work-item, each backend's
-    fastest on an NVIDIA H100 (``bench/gpu.py``, the backends' ``tiles``).
+    fastest at 40,000 taps on an NVIDIA H100 (``bench/gpu.py``, the backends' ``tiles``).
 
     Attributes
     ----------
